@@ -1,0 +1,134 @@
+"""Velocity (and position) estimation from the noisy sampled position.
+
+The rig measures only x1; the controllers need x2. NOTES.md measured that the estimator is
+where the finite-time controller's accuracy is won or lost, so two are offered:
+
+* ``dirty``: a filtered (dirty) derivative, x2 = s/(tau*s + 1) * y, discretized by backward
+  Euler. Model-free, lags by about tau, passes the measured position through unfiltered.
+* ``kalman``: a steady-state Kalman filter on the plant model with the applied input, plus an
+  acceleration-bias state that absorbs model error (an unknown theta, as in (1)). The gain is
+  computed once at construction, so each sample costs a handful of float operations.
+
+Both implement `update(y, u_prev) -> (x1_hat, x2_hat)`: the new measurement and the input that
+was held since the previous sample; both run on plain floats with no allocation per sample.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Protocol
+
+import numpy as np
+
+from maglev_hil.control.ppi import Predictor
+from maglev_hil.plant import PlantParams, input_gain_at
+
+
+class Estimator(Protocol):
+    def reset(self, y_m: float) -> None: ...
+
+    def update(self, y_m: float, u_prev: float) -> tuple[float, float]: ...
+
+
+class DirtyDerivative:
+    """x2_hat = filtered derivative of y with time constant tau_s; x1_hat = y."""
+
+    def __init__(self, period_s: float, tau_s: float) -> None:
+        if not period_s > 0.0 or not tau_s >= 0.0:
+            raise ValueError("period_s must be > 0 and tau_s >= 0")
+        self.period_s = period_s
+        self.tau_s = tau_s
+        self._c = tau_s / (tau_s + period_s)
+        self._k = 1.0 / (tau_s + period_s)
+        self.y_prev = math.nan
+        self.x2 = 0.0
+
+    def reset(self, y_m: float) -> None:
+        self.y_prev = y_m
+        self.x2 = 0.0
+
+    def update(self, y_m: float, u_prev: float) -> tuple[float, float]:
+        if self.y_prev != self.y_prev:  # first sample: no difference yet
+            self.reset(y_m)
+            return y_m, 0.0
+        self.x2 = self._c * self.x2 + self._k * (y_m - self.y_prev)
+        self.y_prev = y_m
+        return y_m, self.x2
+
+
+def steady_state_gain(a: np.ndarray, h: np.ndarray, q: np.ndarray, r: float) -> np.ndarray:
+    """The steady-state Kalman gain by iterating the Riccati recursion to convergence."""
+    p = np.eye(a.shape[0]) * 1e-6
+    k = np.zeros(a.shape[0])
+    for _ in range(100_000):
+        pm = a @ p @ a.T + q
+        s = float(h @ pm @ h) + r
+        k_new = pm @ h / s
+        p_new = pm - np.outer(k_new, h @ pm)
+        if np.allclose(k_new, k, rtol=1e-12, atol=0.0):
+            return k_new
+        p, k = p_new, k_new
+    return k
+
+
+class KalmanEstimator:
+    """Steady-state Kalman filter on (x1, x2, d), d an acceleration bias, with the model input.
+
+    Prediction over one period uses the same exact discretization of the linear part as the
+    implicit controller, with the input gain l(x1) at the current estimate:
+        x2' = -mu*x2 - g0 + l(x1)*u + d,   d' = 0 (a random walk in the filter).
+    sigma_m: the sensor's noise standard deviation; accel_std / bias_std: the process noise
+    densities (m/s^2 per sqrt-sample and per sample) that set the bandwidth.
+    """
+
+    def __init__(
+        self,
+        period_s: float,
+        plant: PlantParams,
+        sigma_m: float,
+        accel_std: float = 0.05,
+        bias_std: float = 0.01,
+    ) -> None:
+        if not period_s > 0.0:
+            raise ValueError("period_s must be positive")
+        self.plant = plant
+        self._pr = pr = Predictor.for_period(period_s, plant.mu)
+        a = np.array([[1.0, pr.phi, pr.psi], [0.0, pr.decay, pr.phi], [0.0, 0.0, 1.0]])
+        g = np.array([pr.psi, pr.phi, 0.0])
+        q = np.outer(g, g) * accel_std**2 + np.diag([0.0, 0.0, bias_std**2])
+        r = max(sigma_m, 1e-9) ** 2
+        k = steady_state_gain(a, np.array([1.0, 0.0, 0.0]), q, r)
+        self.gain = (float(k[0]), float(k[1]), float(k[2]))
+        self.x1 = math.nan
+        self.x2 = 0.0
+        self.d = 0.0
+
+    def reset(self, y_m: float) -> None:
+        self.x1, self.x2, self.d = y_m, 0.0, 0.0
+
+    def update(self, y_m: float, u_prev: float) -> tuple[float, float]:
+        if self.x1 != self.x1:
+            self.reset(y_m)
+            # the disc starts at rest on the rig; the hold of the first period is not known
+            return y_m, 0.0
+        pr, p = self._pr, self.plant
+        acc = input_gain_at(self.x1, p) * u_prev - p.g0_mps2 + self.d
+        x1 = self.x1 + pr.phi * self.x2 + pr.psi * acc
+        x2 = pr.decay * self.x2 + pr.phi * acc
+        innov = y_m - x1
+        k1, k2, k3 = self.gain
+        self.x1 = x1 + k1 * innov
+        self.x2 = x2 + k2 * innov
+        self.d += k3 * innov
+        return self.x1, self.x2
+
+
+def make_estimator(
+    kind: str, period_s: float, plant: PlantParams, sigma_m: float, **options: float
+) -> Estimator:
+    """An estimator by name: "dirty" (options tau_s) or "kalman" (accel_std, bias_std)."""
+    if kind == "dirty":
+        return DirtyDerivative(period_s, options.get("tau_s", 0.003))
+    if kind == "kalman":
+        return KalmanEstimator(period_s, plant, sigma_m, **options)
+    raise ValueError(f"unknown estimator {kind!r} (expected 'dirty' or 'kalman')")

@@ -1,0 +1,374 @@
+"""Traditional P-PI (2) and the generalized finite-time P-PI (3), discretized at a period T.
+
+The law, for 2/3 < alpha <= 1 (alpha = 1 is the traditional P-PI (2), alpha = 3/4 is (7)):
+
+    u0 = x2 + k1 * [x1]^alpha
+    u  = -k2 * [u0]^((2 alpha - 1)/alpha) - k3 * z,     z' = [u0]^((3 alpha - 2)/alpha)
+
+with [s]^p := |s|^p sgn(s) and sgn(0) = 0 as in (4).
+
+Two discretizations, because NOTES.md measured that the explicit one diverges at 1 ms with the
+paper's gains (the velocity loop gain T*l*k2 is about 14.5 for (14)):
+
+* ``explicit``: forward Euler, the law evaluated at the sampled state, as a plain Simulink
+  model would run it.
+* ``implicit``: the law is made to hold at the *model-predicted next state*. With the plant's
+  known terms (-mu*x2, -g0 and the input gain l(x1_k)) and u held for one period, the next state
+  is affine in u, x_{k+1} = A + B*u with B > 0, so the residual
+  F(u) = u + k2*[w(u)]^e1 + k3*(z + T*[w(u)]^e2),  w(u) = u0(x_{k+1}(u)),
+  is strictly increasing and has one root. It is found by a safeguarded Newton iteration inside
+  the input bounds (bisection whenever Newton leaves the bracket or stalls), to a few ulps in at
+  most ``MAX_ITERATIONS`` steps. This is the consistent implicit discretization of Polyakov,
+  Efimov & Brogliato (2019); it keeps finite-time convergence under sampling.
+
+Output saturation to [u_min, u_max] with conditional-integration anti-windup: the integrator is
+frozen while the output is saturated and integrating would push it further into saturation.
+
+`PPIController` is the scalar controller of the real-time loop (plain floats, no allocation);
+`BatchPPI` is the same law vectorised over many runs for the offline simulator. Tests check that
+the two give the same sequence.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+
+from maglev_hil.plant import PlantParams, hold_input, input_gain_at
+
+Discretization = Literal["explicit", "implicit"]
+
+#: Upper bound on the implicit solver's iterations: bisection alone halves a bracket of width
+#: 1e3 V to an ulp of 1e-3 V in about 70 steps, so 100 always reaches machine precision.
+MAX_ITERATIONS = 100
+
+
+@dataclass(frozen=True)
+class Gains:
+    """Gains of (3); alpha = 1 makes it the traditional P-PI (2)."""
+
+    k1: float
+    k2: float
+    k3: float
+    alpha: float = 1.0
+
+    def __post_init__(self) -> None:
+        if not 2.0 / 3.0 < self.alpha <= 1.0:
+            raise ValueError(f"alpha must be in (2/3, 1], got {self.alpha}")
+        for name in ("k1", "k2", "k3"):
+            if not getattr(self, name) > 0.0:
+                raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
+
+    @property
+    def exponents(self) -> tuple[float, float, float]:
+        """(alpha, (2 alpha - 1)/alpha, (3 alpha - 2)/alpha): the powers on x1, u0 and in z'."""
+        a = self.alpha
+        return a, (2.0 * a - 1.0) / a, (3.0 * a - 2.0) / a
+
+
+def spow(s: float, p: float) -> float:
+    """|s|^p sgn(s) for a float, with sgn(0) = 0."""
+    return math.copysign(abs(s) ** p, s) if s != 0.0 else 0.0
+
+
+def spow_array(s: np.ndarray, p: float) -> np.ndarray:
+    """|s|^p sgn(s) elementwise; np.sign gives sgn(0) = 0."""
+    return np.abs(s) ** p * np.sign(s)
+
+
+def law(x1: float, x2: float, z: float, g: Gains) -> tuple[float, float, float]:
+    """The continuous law (3) at a state: returns (u0, u, z')."""
+    ea, e1, e2 = g.exponents
+    u0 = x2 + g.k1 * spow(x1, ea)
+    return u0, -g.k2 * spow(u0, e1) - g.k3 * z, spow(u0, e2)
+
+
+@dataclass(frozen=True)
+class Predictor:
+    """Coefficients of the one-period model prediction x_{k+1} = A + B*u (held input).
+
+    The linear part x2' = -mu*x2 + c (c = l(x1_k)*u - g0 held) is discretized exactly; only
+    the variation of l(x1) within the period is neglected.
+    """
+
+    phi: float  # (1 - e^{-mu T}) / mu
+    psi: float  # (T - phi) / mu
+    decay: float  # e^{-mu T}
+
+    @classmethod
+    def for_period(cls, period_s: float, mu: float) -> Predictor:
+        if mu == 0.0:
+            return cls(period_s, 0.5 * period_s * period_s, 1.0)
+        decay = math.exp(-mu * period_s)
+        phi = (1.0 - decay) / mu
+        return cls(phi, (period_s - phi) / mu, decay)
+
+
+def _linear_root(g: Gains, t: float, a1, b1, a2, b2, z):
+    """The implicit law's root for alpha = 1, where w(u) = c0 + s*u and F is affine."""
+    c0, s = a2 + g.k1 * a1, b2 + g.k1 * b1
+    kk = g.k2 + g.k3 * t
+    return -(kk * c0 + g.k3 * z) / (1.0 + kk * s)
+
+
+class PPIController:
+    """Discrete P-PI / finite-time P-PI on plain floats, for the real-time loop.
+
+    `update(x1, x2)` takes the (measured or estimated) state at a sample and returns the input
+    to hold until the next one. `z` is the integrator state; `saturated` tells whether the last
+    output was clamped; `iterations` how many solver steps the implicit law took.
+    """
+
+    def __init__(
+        self,
+        gains: Gains,
+        period_s: float,
+        plant: PlantParams,
+        discretization: Discretization = "implicit",
+        u_min: float | None = None,
+        u_max: float | None = None,
+        bumpless: bool = False,
+    ) -> None:
+        if not period_s > 0.0:
+            raise ValueError(f"period_s must be positive, got {period_s}")
+        if discretization not in ("explicit", "implicit"):
+            raise ValueError(f"unknown discretization {discretization!r}")
+        self.gains = gains
+        self.period_s = period_s
+        self.plant = plant
+        self.discretization = discretization
+        self.u_min = plant.u_min if u_min is None else u_min
+        self.u_max = plant.u_max if u_max is None else u_max
+        if not (math.isfinite(self.u_min) and math.isfinite(self.u_max)) or not (
+            self.u_min < self.u_max
+        ):
+            raise ValueError(f"input bounds must be finite with u_min < u_max, got "
+                             f"[{self.u_min}, {self.u_max}]")
+        self.bumpless = bumpless
+        self._pred = Predictor.for_period(period_s, plant.mu)
+        self.z = 0.0
+        self.u = 0.0
+        self.saturated = False
+        self.iterations = 0
+        self._started = False
+
+    def reset(self) -> None:
+        """Forget the integrator; the next update starts a new run."""
+        self.z = 0.0
+        self.u = 0.0
+        self.saturated = False
+        self._started = False
+
+    # -- the implicit law ----------------------------------------------------------------
+    def _coefficients(self, x1: float, x2: float) -> tuple[float, float, float, float]:
+        """A1, B1, A2, B2 of the prediction x_{k+1} = A + B*u."""
+        pr, p = self._pred, self.plant
+        lk = input_gain_at(x1, p)
+        g0 = p.g0_mps2
+        return (
+            x1 + pr.phi * x2 - g0 * pr.psi,
+            lk * pr.psi,
+            pr.decay * x2 - g0 * pr.phi,
+            lk * pr.phi,
+        )
+
+    def _residual(self, u, a1, b1, a2, b2, z):
+        """F(u) and F'(u) of the implicit law (F' is inf where a fractional power is at 0)."""
+        g = self.gains
+        ea, e1, e2 = g.exponents
+        t = self.period_s
+        x1n = a1 + b1 * u
+        w = a2 + b2 * u + g.k1 * spow(x1n, ea)
+        f = u + g.k2 * spow(w, e1) + g.k3 * (z + t * spow(w, e2))
+        aw, ax = abs(w), abs(x1n)
+        if aw == 0.0 or (ax == 0.0 and ea < 1.0):
+            return f, math.inf
+        dw = b2 + g.k1 * ea * ax ** (ea - 1.0) * b1
+        return f, 1.0 + (g.k2 * e1 * aw ** (e1 - 1.0) + g.k3 * t * e2 * aw ** (e2 - 1.0)) * dw
+
+    def _solve(self, a1, b1, a2, b2, z, guess: float) -> float:
+        """The root of the monotone residual in [u_min, u_max] (a bound if it lies outside)."""
+        if self.gains.alpha == 1.0:  # the linear law: F is affine in u, solve it exactly
+            self.iterations = 0
+            return _linear_root(self.gains, self.period_s, a1, b1, a2, b2, z)
+        lo, hi = self.u_min, self.u_max
+        f_lo, _ = self._residual(lo, a1, b1, a2, b2, z)
+        if f_lo >= 0.0:
+            self.iterations = 1
+            return lo
+        f_hi, _ = self._residual(hi, a1, b1, a2, b2, z)
+        if f_hi <= 0.0:
+            self.iterations = 2
+            return hi
+        u = min(max(guess, lo), hi)
+        step_old = hi - lo
+        for i in range(1, MAX_ITERATIONS + 1):
+            f, df = self._residual(u, a1, b1, a2, b2, z)
+            if f == 0.0:
+                break
+            if f < 0.0:
+                lo = u
+            else:
+                hi = u
+            newton = u - f / df
+            if lo < newton < hi and abs(u - newton) * 2.0 < step_old:
+                step_old = abs(u - newton)
+                u_next = newton
+            else:
+                u_next = 0.5 * (lo + hi)
+                step_old = hi - lo
+            if u_next == u or hi - lo <= 4.0 * math.ulp(max(abs(lo), abs(hi))):
+                u = u_next
+                break
+            u = u_next
+        self.iterations = i
+        return u
+
+    # -- one sample ----------------------------------------------------------------------
+    def update(self, x1: float, x2: float) -> float:
+        """The input for this sample from the state (x1 [m], x2 [m/s]); updates the integrator."""
+        if x1 != x1 or x2 != x2:  # NaN in: NaN out, for the safety supervisor to catch
+            self.u = math.nan
+            return self.u
+        g = self.gains
+        ea, e1, e2 = g.exponents
+        t = self.period_s
+        if self.discretization == "explicit":
+            if not self._started:
+                self._start_explicit(x1, x2)
+            u0 = x2 + g.k1 * spow(x1, ea)
+            raw = -g.k2 * spow(u0, e1) - g.k3 * self.z
+            dz = t * spow(u0, e2)
+        else:
+            a1, b1, a2, b2 = self._coefficients(x1, x2)
+            if not self._started:
+                self._start_implicit(a1, b1, a2, b2)
+            raw = self._solve(a1, b1, a2, b2, self.z, self.u)
+            w = a2 + b2 * raw + g.k1 * spow(a1 + b1 * raw, ea)
+            dz = t * spow(w, e2)
+        u = min(max(raw, self.u_min), self.u_max)
+        self.saturated = u != raw or u in (self.u_min, self.u_max)
+        # Conditional integration: freeze z where integrating pushes deeper into saturation
+        # (a growing z lowers u).
+        if not (self.saturated and ((u >= self.u_max and dz < 0.0) or
+                                    (u <= self.u_min and dz > 0.0))):
+            self.z += dz
+        self.u = u
+        return u
+
+    def _start_explicit(self, x1: float, x2: float) -> None:
+        self._started = True
+        if self.bumpless:
+            _, e1, _ = self.gains.exponents
+            u0 = x2 + self.gains.k1 * spow(x1, self.gains.alpha)
+            self.z = -(hold_input(self.plant) + self.gains.k2 * spow(u0, e1)) / self.gains.k3
+        self.u = hold_input(self.plant)
+
+    def _start_implicit(self, a1, b1, a2, b2) -> None:
+        """Bumpless: choose z so that the implicit law's root is exactly the hold input."""
+        self._started = True
+        us = hold_input(self.plant)
+        self.u = us
+        if self.bumpless:
+            g = self.gains
+            ea, e1, e2 = g.exponents
+            w = a2 + b2 * us + g.k1 * spow(a1 + b1 * us, ea)
+            self.z = -(us + g.k2 * spow(w, e1)) / g.k3 - self.period_s * spow(w, e2)
+
+
+class BatchPPI:
+    """`PPIController`'s law vectorised over N independent runs (numpy arrays of shape (N,)).
+
+    Same maths, same solver logic with masks; used by the batch simulator where one numpy call
+    over N runs replaces N Python calls.
+    """
+
+    def __init__(self, ctrl: PPIController, n: int) -> None:
+        self.c = ctrl
+        self.n = n
+        self.z = np.zeros(n)
+        self.u = np.full(n, hold_input(ctrl.plant))
+        self.saturated = np.zeros(n, dtype=bool)
+        self._started = False
+
+    def _residual(self, u, a1, b1, a2, b2, z):
+        g = self.c.gains
+        ea, e1, e2 = g.exponents
+        t = self.c.period_s
+        x1n = a1 + b1 * u
+        w = a2 + b2 * u + g.k1 * spow_array(x1n, ea)
+        f = u + g.k2 * spow_array(w, e1) + g.k3 * (z + t * spow_array(w, e2))
+        aw, ax = np.abs(w), np.abs(x1n)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            dw = b2 + g.k1 * ea * ax ** (ea - 1.0) * b1
+            df = 1.0 + (g.k2 * e1 * aw ** (e1 - 1.0) + g.k3 * t * e2 * aw ** (e2 - 1.0)) * dw
+        return f, df
+
+    def _solve(self, a1, b1, a2, b2, z, guess):
+        c = self.c
+        if c.gains.alpha == 1.0:
+            return _linear_root(c.gains, c.period_s, a1, b1, a2, b2, z)
+        lo = np.full(self.n, c.u_min)
+        hi = np.full(self.n, c.u_max)
+        f_lo, _ = self._residual(lo, a1, b1, a2, b2, z)
+        f_hi, _ = self._residual(hi, a1, b1, a2, b2, z)
+        at_lo, at_hi = f_lo >= 0.0, f_hi <= 0.0
+        u = np.clip(guess, c.u_min, c.u_max)
+        step_old = hi - lo
+        active = ~(at_lo | at_hi)
+        for _ in range(MAX_ITERATIONS):
+            if not active.any():
+                break
+            f, df = self._residual(u, a1, b1, a2, b2, z)
+            active &= f != 0.0
+            lo = np.where(active & (f < 0.0), u, lo)
+            hi = np.where(active & (f > 0.0), u, hi)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                newton = u - f / df
+            take = (lo < newton) & (newton < hi) & (np.abs(u - newton) * 2.0 < step_old)
+            u_next = np.where(take, newton, 0.5 * (lo + hi))
+            step_old = np.where(take, np.abs(u - newton), hi - lo)
+            tol = 4.0 * np.spacing(np.maximum(np.abs(lo), np.abs(hi)))
+            done = (u_next == u) | (hi - lo <= tol)
+            u = np.where(active, u_next, u)
+            active &= ~done
+        u = np.where(at_lo, c.u_min, u)
+        return np.where(at_hi, c.u_max, u)
+
+    def update(self, x1: np.ndarray, x2: np.ndarray) -> np.ndarray:
+        c, g = self.c, self.c.gains
+        ea, e1, e2 = g.exponents
+        t = c.period_s
+        if c.discretization == "explicit":
+            u0 = x2 + g.k1 * spow_array(x1, ea)
+            if not self._started:
+                self._started = True
+                if c.bumpless:
+                    self.z = -(hold_input(c.plant) + g.k2 * spow_array(u0, e1)) / g.k3
+            raw = -g.k2 * spow_array(u0, e1) - g.k3 * self.z
+            dz = t * spow_array(u0, e2)
+        else:
+            pr, p = c._pred, c.plant
+            lk = input_gain_at(x1, p)
+            a1 = x1 + pr.phi * x2 - p.g0_mps2 * pr.psi
+            b1 = lk * pr.psi
+            a2 = pr.decay * x2 - p.g0_mps2 * pr.phi
+            b2 = lk * pr.phi
+            if not self._started:
+                self._started = True
+                if c.bumpless:
+                    us = hold_input(p)
+                    w = a2 + b2 * us + g.k1 * spow_array(a1 + b1 * us, ea)
+                    self.z = -(us + g.k2 * spow_array(w, e1)) / g.k3 - t * spow_array(w, e2)
+            raw = self._solve(a1, b1, a2, b2, self.z, self.u)
+            w = a2 + b2 * raw + g.k1 * spow_array(a1 + b1 * raw, ea)
+            dz = t * spow_array(w, e2)
+        u = np.clip(raw, c.u_min, c.u_max)
+        self.saturated = (u != raw) | (u == c.u_min) | (u == c.u_max)
+        freeze = self.saturated & (((u >= c.u_max) & (dz < 0.0)) | ((u <= c.u_min) & (dz > 0.0)))
+        self.z = np.where(freeze, self.z, self.z + dz)
+        self.u = u
+        return u

@@ -1,0 +1,112 @@
+"""The magnetic-levitation plant of the paper, model (10) with the coil force (9).
+
+State x = (x1, x2): x1 = xi - xi* [m] the disc's offset from the set point, x2 = x1' [m/s].
+
+    x1' = x2
+    x2' = -mu*x2 - g0 + u / (m*a*d(x1)^4)
+
+The gap d(x1) is where the paper is ambiguous (see ../shared/paper/NOTES.md): (10) prints
+d = x1 - xi* + b, which makes the open loop *stable* at x1 = 0 (the force falls as x1 grows);
+an attracting upper coil with x1 measured toward it has d = b - xi* - x1 and is open-loop
+unstable. Both give the same d at x1 = 0, so the hold input and the input gain agree.
+
+Every function here works on plain floats and on numpy arrays alike (only arithmetic
+operators are used), so the offline simulator can run batches with the same code the
+single-run and real-time paths use.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+GapSign = Literal["paper", "attracting"]
+
+
+@dataclass(frozen=True)
+class PlantParams:
+    """Table I of the paper plus the set point; SI units throughout."""
+
+    m_kg: float = 0.12
+    mu: float = 4.5
+    g0_mps2: float = 9.80665
+    a: float = 21127.0
+    b_m: float = 0.056464
+    xi_star_m: float = 0.03
+    gap_sign: GapSign = "paper"
+    # Input bounds of the coil driver [V]; the controller saturates to these.
+    u_min: float = -10.0
+    u_max: float = 10.0
+
+    @property
+    def gap0_m(self) -> float:
+        """The gap d at the set point, b - xi*."""
+        return self.b_m - self.xi_star_m
+
+    @property
+    def singular_x1_m(self) -> float:
+        """The x1 at which the gap closes and the force model is singular."""
+        return -self.gap0_m if self.gap_sign == "paper" else self.gap0_m
+
+
+def gap(x1, p: PlantParams):
+    """The gap d(x1) that enters (9) and (10)."""
+    if p.gap_sign == "paper":
+        return x1 + p.gap0_m
+    return p.gap0_m - x1
+
+
+def input_gain_at(x1, p: PlantParams):
+    """d x2'/d u at x1: 1 / (m*a*d(x1)^4)."""
+    d = gap(x1, p)
+    d2 = d * d
+    return 1.0 / (p.m_kg * p.a * d2 * d2)
+
+
+def input_gain(p: PlantParams) -> float:
+    """The paper's l of (12): the input gain at the set point, 804.19 for Table I."""
+    return float(input_gain_at(0.0, p))
+
+
+def hold_input(p: PlantParams) -> float:
+    """The input that holds the disc at x1 = 0: u* = g0 / l (0.01219 for Table I)."""
+    return p.g0_mps2 / input_gain(p)
+
+
+def coil_force(x1, u, p: PlantParams):
+    """The coil force F_u of (9) in newtons: u / (a*d^4) = m * l(x1) * u."""
+    return p.m_kg * input_gain_at(x1, p) * u
+
+
+def rhs(x1, x2, u, p: PlantParams):
+    """The right-hand side of (10): returns (x1', x2')."""
+    return x2, -p.mu * x2 - p.g0_mps2 + input_gain_at(x1, p) * u
+
+
+def rk4_step(x1, x2, u, h: float, p: PlantParams):
+    """One classical Runge-Kutta step of (10) with u held constant (zero-order hold)."""
+    mu, g0 = p.mu, p.g0_mps2
+    k1x, k1v = x2, -mu * x2 - g0 + input_gain_at(x1, p) * u
+    x1b, x2b = x1 + 0.5 * h * k1x, x2 + 0.5 * h * k1v
+    k2x, k2v = x2b, -mu * x2b - g0 + input_gain_at(x1b, p) * u
+    x1c, x2c = x1 + 0.5 * h * k2x, x2 + 0.5 * h * k2v
+    k3x, k3v = x2c, -mu * x2c - g0 + input_gain_at(x1c, p) * u
+    x1d, x2d = x1 + h * k3x, x2 + h * k3v
+    k4x, k4v = x2d, -mu * x2d - g0 + input_gain_at(x1d, p) * u
+    s = h / 6.0
+    return (
+        x1 + s * (k1x + 2.0 * k2x + 2.0 * k3x + k4x),
+        x2 + s * (k1v + 2.0 * k2v + 2.0 * k3v + k4v),
+    )
+
+
+def advance(x1, x2, u, dt: float, p: PlantParams, substeps: int = 4):
+    """Advance the plant by dt under a held input u, with `substeps` RK4 steps.
+
+    The open-loop plant between samples is slow (|stiffness| ~ 1.5e3 s^-2, mu = 4.5 s^-1),
+    so four RK4 steps per millisecond keep the local error far below a picometre.
+    """
+    h = dt / substeps
+    for _ in range(substeps):
+        x1, x2 = rk4_step(x1, x2, u, h, p)
+    return x1, x2
