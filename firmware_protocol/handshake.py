@@ -21,7 +21,8 @@ from .messages import (
 
 def make_version_request(counter: int = 0) -> Control:
     """The GetVersion request carrying this codec's protocol version."""
-    return Control(counter, Opcode.GET_VERSION, PROTOCOL_VERSION_MAJOR << 8 | PROTOCOL_VERSION_MINOR)
+    version = PROTOCOL_VERSION_MAJOR << 8 | PROTOCOL_VERSION_MINOR
+    return Control(counter, Opcode.GET_VERSION, version)
 
 
 def check_version_reply(reply: ControlReply) -> tuple[int, int]:

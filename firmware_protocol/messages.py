@@ -388,7 +388,10 @@ class StatusSummary:
         try:
             if 0 <= self.counter <= 0xF and self.state in _STATES:
                 return _SUMMARY.pack(
-                    self.counter, self.state, self.faults, self.missed_commands,
+                    self.counter,
+                    self.state,
+                    self.faults,
+                    self.missed_commands,
                     self.watchdog_trips,
                 )
         except (TypeError, struct.error):
@@ -500,8 +503,13 @@ class StatusVersion:
         try:
             if 0 <= self.counter <= 0xF:
                 return _VERSION.pack(
-                    self.counter | 0x30, self.fw_major, self.fw_minor, self.fw_patch,
-                    self.proto_major, self.proto_minor, self.watchdog_ms,
+                    self.counter | 0x30,
+                    self.fw_major,
+                    self.fw_minor,
+                    self.fw_patch,
+                    self.proto_major,
+                    self.proto_minor,
+                    self.watchdog_ms,
                 )
         except (TypeError, struct.error):
             pass
@@ -542,9 +550,7 @@ _BY_TYPE = {
     MsgType.SENSOR_FRAME: SensorFrame.unpack_body,
 }
 KNOWN_TYPES = frozenset(int(t) for t in MsgType)
-COUNTER_CHECKED_TYPES = frozenset(
-    (MsgType.SENSOR_FRAME, MsgType.COIL_COMMAND, MsgType.STATUS)
-)
+COUNTER_CHECKED_TYPES = frozenset((MsgType.SENSOR_FRAME, MsgType.COIL_COMMAND, MsgType.STATUS))
 
 
 def _unpack_status(body: bytes) -> Message:

@@ -89,10 +89,12 @@ class StreamDecoder:
         """One delimited chunk (at most one message out, errors counted)."""
         try:
             msg = decode_serial_frame(frame)
-        except DecodeError as err:
-            if overlong:
-                err = DecodeError(Reason.BAD_LENGTH, "overlong chunk, tail not a frame either")
-            self._refuse(err)
+        except DecodeError as exc:
+            self._refuse(
+                DecodeError(Reason.BAD_LENGTH, "overlong chunk, tail not a frame either")
+                if overlong
+                else exc
+            )
             return None
         if overlong:  # the bytes before this good frame were a cut frame or noise
             self._refuse(DecodeError(Reason.BAD_LENGTH, "bytes before a frame without 0x00"))
