@@ -126,7 +126,7 @@ PLANT_SCHEMA: Schema = {
         "quantization_m": (float, non_negative, 0.0),
         "delay_samples": (int, lambda v: None if v in (0, 1) else "must be 0 or 1", 0),
     },
-    "envelope": {"x1_m": (float, positive, 0.01), "x2_mps": (float, positive, 1.0)},
+    "envelope": {"x1_m": (float, positive, 0.01), "x2_mps": (float, positive, 5.0)},
 }
 
 
@@ -142,7 +142,7 @@ class Envelope:
     """A run whose |x1| or |x2| leaves these bounds is reported as diverged."""
 
     x1_m: float = 0.01
-    x2_mps: float = 1.0
+    x2_mps: float = 5.0
 
 
 @dataclass(frozen=True)

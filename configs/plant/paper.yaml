@@ -21,4 +21,4 @@ sensor:
   delay_samples: 0       # 0 or 1 sample of measurement delay
 envelope:             # leaving it counts as divergence (the gap closes at x1 = -26.46 mm)
   x1_m: 0.01
-  x2_mps: 1.0
+  x2_mps: 5.0

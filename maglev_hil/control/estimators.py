@@ -29,6 +29,8 @@ class Estimator(Protocol):
 
     def update(self, y_m: float, u_prev: float) -> tuple[float, float]: ...
 
+    def step(self, y_m, u_prev): ...
+
 
 class DirtyDerivative:
     """x2_hat = filtered derivative of y with time constant tau_s; x1_hat = y."""
@@ -45,12 +47,16 @@ class DirtyDerivative:
 
     def reset(self, y_m: float) -> None:
         self.y_prev = y_m
-        self.x2 = 0.0
+        self.x2 = 0.0 * y_m
 
     def update(self, y_m: float, u_prev: float) -> tuple[float, float]:
         if self.y_prev != self.y_prev:  # first sample: no difference yet
             self.reset(y_m)
             return y_m, 0.0
+        return self.step(y_m, u_prev)
+
+    def step(self, y_m, u_prev):
+        """One sample after the first; arithmetic only, so it runs on arrays of runs too."""
         self.x2 = self._c * self.x2 + self._k * (y_m - self.y_prev)
         self.y_prev = y_m
         return y_m, self.x2
@@ -104,13 +110,17 @@ class KalmanEstimator:
         self.d = 0.0
 
     def reset(self, y_m: float) -> None:
-        self.x1, self.x2, self.d = y_m, 0.0, 0.0
+        self.x1, self.x2, self.d = y_m, 0.0 * y_m, 0.0 * y_m
 
     def update(self, y_m: float, u_prev: float) -> tuple[float, float]:
         if self.x1 != self.x1:
             self.reset(y_m)
             # the disc starts at rest on the rig; the hold of the first period is not known
             return y_m, 0.0
+        return self.step(y_m, u_prev)
+
+    def step(self, y_m, u_prev):
+        """One sample after the first; arithmetic only, so it runs on arrays of runs too."""
         pr, p = self._pr, self.plant
         acc = input_gain_at(self.x1, p) * u_prev - p.g0_mps2 + self.d
         x1 = self.x1 + pr.phi * self.x2 + pr.psi * acc
