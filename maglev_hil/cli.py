@@ -81,7 +81,8 @@ def _x0(text: str) -> tuple[float, float]:
 
 def add_config_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--plant", type=Path, default=DEFAULT_PLANT, metavar="FILE",
-                   help=f"plant config YAML (default: {DEFAULT_PLANT.relative_to(CONFIG_DIR.parent)})")
+                   help="plant config YAML (default: "
+                        f"{DEFAULT_PLANT.relative_to(CONFIG_DIR.parent)})")
     p.add_argument("--controller", type=Path, default=DEFAULT_CONTROLLER, metavar="FILE",
                    help="controller config YAML (default: "
                         f"{DEFAULT_CONTROLLER.relative_to(CONFIG_DIR.parent)})")
@@ -162,8 +163,8 @@ def _fmt(v: object, unit: str) -> str:
 
 def _print_summary(r: dict, out: Path | None) -> None:
     run, m = r["run"], r["metrics"]
-    print(f"{run['controller']}: {run['mode']}, {run['discretization']}, T = {run['period_s']:g} s, "
-          f"feedback {run['feedback']}, noise {run['noise_std_m']:g} m, seed {run['seed']}, "
+    print(f"{run['controller']}: {run['mode']}, {run['discretization']}, "
+          f"T = {run['period_s']:g} s, feedback {run['feedback']}, noise {run['noise_std_m']:g} m, seed {run['seed']}, "
           f"{run['duration_s']:g} s")
     if r["diverged"]:
         print(f"DIVERGED at t = {r['diverged_at_s']:.4f} s (state left the envelope)")

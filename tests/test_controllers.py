@@ -68,10 +68,10 @@ def test_linear_p_pi_closed_loop_poles_match_characteristic_polynomial(plant_cfg
     """Linearised at the hold point, (10) + (2) has the characteristic polynomial
     s^3 + (mu + l k2) s^2 + (l (k1 k2 + k3) - c) s + l k1 k3, c the open-loop stiffness.
     A small-signal continuous-time run must be a sum of exponentials at those roots."""
-    l, us, h = input_gain(P), hold_input(P), 1e-7
+    gain, us, h = input_gain(P), hold_input(P), 1e-7
     c = (rhs(h, 0.0, us, P)[1] - rhs(-h, 0.0, us, P)[1]) / (2 * h)
     k1, k2, k3 = PPI14.k1, PPI14.k2, PPI14.k3
-    roots = np.roots([1.0, P.mu + l * k2, l * (k1 * k2 + k3) - c, l * k1 * k3])
+    roots = np.roots([1.0, P.mu + gain * k2, gain * (k1 * k2 + k3) - c, gain * k1 * k3])
     assert np.all(roots.real < 0) and np.all(roots.imag == 0)
     slow = np.sort(roots.real)[1:]  # the fast root (~ -1.4e4 s^-1) has died out after 3 ms
     rec = simulate(plant_cfg, controllers["ppi"],

@@ -205,7 +205,9 @@ class PPIController:
             return hi
         u = min(max(guess, lo), hi)
         step_old = hi - lo
-        for i in range(1, MAX_ITERATIONS + 1):
+        i = 0
+        while i < MAX_ITERATIONS:
+            i += 1
             f, df = self._residual(u, a1, b1, a2, b2, z)
             if f == 0.0:
                 break
