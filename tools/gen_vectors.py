@@ -29,7 +29,6 @@ from firmware_protocol import (
     Control,
     ControlReply,
     Message,
-    MsgType,
     Reason,
     SensorFrame,
     StatusFrameErrors,
@@ -127,7 +126,6 @@ def invalid_can_vectors() -> list[dict[str, Any]]:
     sf = SensorFrame(16, 1000, 5000, 5000, 0b1100)
     arb, good = encode_can(sf, 1)
     cc_arb, cc = encode_can(CoilCommand(0, 16, 100, -100), 1)
-    sf_type = MsgType.SENSOR_FRAME
     cases = [
         _can_case("bit flip in position -> bad_crc", [(arb, _flip(good, 4, 3))]),
         _can_case("bit flip in CRC byte -> bad_crc", [(arb, _flip(good, 0, 0))]),
@@ -145,12 +143,18 @@ def invalid_can_vectors() -> list[dict[str, Any]]:
         ),
         _can_case("CoilCommand reserved byte 7 -> bad_field", [_can(cc_arb, cc[1:7] + b"\x01")]),
         _can_case("Control opcode 0 -> bad_field", [_can(1 << 6 | 1, bytes(7))]),
-        _can_case("Control opcode 7 -> bad_field", [_can(1 << 6 | 1, bytes((0, 7, 0, 0, 0, 0, 0)))]),
+        _can_case(
+            "Control opcode 7 -> bad_field", [_can(1 << 6 | 1, bytes((0, 7, 0, 0, 0, 0, 0)))]
+        ),
         _can_case(
             "ControlReply state 3 -> bad_field", [_can(2 << 6 | 1, bytes((0, 1, 0, 3, 0, 0, 0)))]
         ),
-        _can_case("Status page 4 -> bad_field", [_can(5 << 6 | 1, bytes((0x40, 0, 0, 0, 0, 0, 0)))]),
-        _can_case("Status state 3 -> bad_field", [_can(5 << 6 | 1, bytes((0x00, 3, 0, 0, 0, 0, 0)))]),
+        _can_case(
+            "Status page 4 -> bad_field", [_can(5 << 6 | 1, bytes((0x40, 0, 0, 0, 0, 0, 0)))]
+        ),
+        _can_case(
+            "Status state 3 -> bad_field", [_can(5 << 6 | 1, bytes((0x00, 3, 0, 0, 0, 0, 0)))]
+        ),
         _can_case("same SensorFrame twice -> counter_repeat", [(arb, good), (arb, good)]),
         _can_case(
             "counter +5 -> counter_jump, then resync",
@@ -252,7 +256,9 @@ def invalid_serial_vectors() -> list[dict[str, Any]]:
         _serial_case("noise runs into a frame -> bad_length, frame kept", noise + a + b),
         _serial_case("noise alone -> one bad_length", noise + b"\x00"),
         _serial_case("lost delimiter merges two frames -> first lost, second kept", a[:-1] + b + c),
-        _serial_case("frame split by a 0x00 bit flip -> two bad_length", a[:4] + b"\x00" + a[5:] + b),
+        _serial_case(
+            "frame split by a 0x00 bit flip -> two bad_length", a[:4] + b"\x00" + a[5:] + b
+        ),
         _serial_case("broken COBS code chain -> bad_length", broken_chain + b"\x00" + b),
         _serial_case("type 0 -> unknown_type", _serial_raw(0, bytes(7)) + a),
         _serial_case("type 200 -> unknown_type", _serial_raw(200, bytes(7)) + a),
@@ -261,9 +267,7 @@ def invalid_serial_vectors() -> list[dict[str, Any]]:
         _serial_case("same frame twice -> counter_repeat", a + a + b),
         _serial_case(
             "counter jump -> counter_jump then resync",
-            a
-            + encode_serial(SensorFrame(9, 0, 0, 0))
-            + encode_serial(SensorFrame(10, 0, 0, 0)),
+            a + encode_serial(SensorFrame(9, 0, 0, 0)) + encode_serial(SensorFrame(10, 0, 0, 0)),
         ),
         _serial_case(
             "a CAN payload is not a serial frame -> bad_length",
