@@ -1,0 +1,283 @@
+"""The transport interface: what the loop needs from a rig link, and nothing more.
+
+Modelled on python-can's ``BusABC``: the public methods own the state checks, the idempotent
+``close()``, the context manager and the link statistics; a backend overrides only the
+underscored hooks (``_open``, ``_arm``, ``_disarm``, ``_read_internal``, ``_write``,
+``_close``). The loop sees typed messages (`SensorFrame`, `CoilCommand`), never bytes, so a
+serial or CAN backend only has to decode into the same dataclasses.
+
+Lifecycle (ros2_control's INACTIVE/ACTIVE split): ``open()`` connects and returns the rig's
+`RigInfo` (protocol version, status); sensor frames can be read from then on. ``arm()`` lets
+the rig drive the coils; a command with ``enable=False`` never does. ``close()`` is safe to
+repeat and is also called by ``__exit__``.
+"""
+
+from __future__ import annotations
+
+import time
+from abc import ABC, abstractmethod
+from dataclasses import dataclass, field
+from typing import Any
+
+#: The protocol version this host speaks; ``open()`` refuses a rig reporting another major.
+PROTOCOL_VERSION = 1
+
+
+class TransportError(RuntimeError):
+    """The link failed (port missing, rig silent, wrong protocol version): exit status 4."""
+
+
+class TransportClosedError(TransportError):
+    """A read or write on a transport that is not open."""
+
+
+# -- status bits, mirroring firmware_protocol's SensorFrame.status ------------------------------
+STATUS_ARMED = 0x01
+STATUS_FAULTED = 0x02
+STATUS_SENSOR_VALID = 0x04
+
+
+@dataclass(slots=True)
+class SensorFrame:
+    """One sensor sample from the rig, already decoded.
+
+    seq: the rig's 16-bit sequence counter; rig_time_us: the rig's timestamp of the sample;
+    x1_m / x1b_m: the two sensor positions (the paper's controllers use x1_m only);
+    status: STATUS_* bits; fault_code: the rig's fault code when STATUS_FAULTED is set;
+    rx_ns: host monotonic time the frame was received (for the frame-age check).
+    """
+
+    seq: int
+    rig_time_us: int
+    x1_m: float
+    x1b_m: float
+    status: int
+    fault_code: int = 0
+    rx_ns: int = 0
+
+    @property
+    def armed(self) -> bool:
+        return bool(self.status & STATUS_ARMED)
+
+    @property
+    def faulted(self) -> bool:
+        return bool(self.status & STATUS_FAULTED)
+
+    @property
+    def sensor_valid(self) -> bool:
+        return bool(self.status & STATUS_SENSOR_VALID)
+
+
+@dataclass(frozen=True, slots=True)
+class CoilCommand:
+    """One command to the rig: answers the sensor frame `seq`; volts on both coils.
+
+    The paper's controllers drive the upper coil only (lower_v = 0). enable=False makes the
+    rig drive 0 V whatever the voltages say.
+    """
+
+    seq: int
+    upper_v: float
+    lower_v: float = 0.0
+    enable: bool = True
+
+
+def make_command(seq: int, upper_v: float, enable: bool = True) -> CoilCommand:
+    """The command of one cycle (lower coil unused: 0 V); 0 V on both coils if not enabled."""
+    if not enable:
+        return CoilCommand(seq, 0.0, 0.0, False)
+    return CoilCommand(seq, upper_v, 0.0, True)
+
+
+@dataclass(frozen=True)
+class RigInfo:
+    """What the rig reports at connect: the version/status check before arming."""
+
+    protocol_version: int
+    firmware: str
+    status: int
+    fault_code: int = 0
+
+
+@dataclass
+class LinkStats:
+    """Counters of one link; plain ints updated in place (no allocation per frame)."""
+
+    frames_in: int = 0
+    frames_out: int = 0
+    bad_frames: dict[str, int] = field(default_factory=dict)
+    late_frames: int = 0  # frames that arrived after the read deadline they were meant for
+    missing_frames: int = 0  # reads that returned no new frame by their deadline
+    lost_frames: int = 0  # gaps in the rig's sequence counter
+    superseded_frames: int = 0  # older frames dropped because a newer one was queued
+    rtt_count: int = 0
+    rtt_sum_ns: int = 0
+    rtt_max_ns: int = 0
+
+    def bad(self, reason: str) -> None:
+        """Count a frame rejected by the codec (CRC, length, unknown id, ...)."""
+        self.bad_frames[reason] = self.bad_frames.get(reason, 0) + 1
+
+    def to_dict(self) -> dict[str, Any]:
+        mean = self.rtt_sum_ns / self.rtt_count / 1e3 if self.rtt_count else None
+        return {
+            "frames_in": self.frames_in,
+            "frames_out": self.frames_out,
+            "bad_frames": dict(self.bad_frames),
+            "late_frames": self.late_frames,
+            "missing_frames": self.missing_frames,
+            "lost_frames": self.lost_frames,
+            "superseded_frames": self.superseded_frames,
+            "rtt_us": {"mean": mean,
+                       "max": self.rtt_max_ns / 1e3 if self.rtt_count else None,
+                       "n": self.rtt_count},
+        }
+
+
+@dataclass(frozen=True)
+class TransportOptions:
+    """Everything a backend may be built from; each backend uses what applies to it and
+    rejects (TransportError or ValueError) what it cannot honour, e.g. free_run on a real link.
+    """
+
+    period_s: float = 1e-3
+    plant: Any = None  # config.PlantConfig, for the virtual rig
+    seed: int = 0
+    noise_std_m: float | None = None
+    free_run: bool = False
+    inject: tuple[str, ...] = ()  # fault injections "kind@frame" (virtual transport)
+    url: str | None = None  # port / channel of a real link
+
+
+class Transport(ABC):
+    """A link to one rig. Subclasses override the underscored hooks only."""
+
+    name = "abstract"
+    _is_open = False  # class attribute: a half-built transport needs no cleanup
+
+    def __init__(self) -> None:
+        self.stats = LinkStats()
+        self._last_seq = -1
+        self._last_rx_ns = 0
+        self.info: RigInfo | None = None
+
+    # -- lifecycle -------------------------------------------------------------------------
+    def open(self) -> RigInfo:
+        """Connect and read the rig's version and status; refuses an incompatible rig."""
+        if self._is_open:
+            assert self.info is not None
+            return self.info
+        info = self._open()
+        self._is_open = True
+        self.info = info
+        if info.protocol_version != PROTOCOL_VERSION:
+            self.close()
+            raise TransportError(f"{self.name}: rig speaks protocol version "
+                                 f"{info.protocol_version}, this host {PROTOCOL_VERSION}")
+        return info
+
+    def arm(self, timeout_s: float = 1.0) -> None:
+        """Let the rig drive the coils (it still obeys each command's enable bit)."""
+        self._check_open()
+        self._arm(timeout_s)
+
+    def disarm(self) -> None:
+        """Stop driving the coils; safe to call in any state."""
+        if self._is_open:
+            self._disarm()
+
+    def close(self) -> None:
+        """Disarm and release the link; idempotent."""
+        if not self._is_open:
+            return
+        try:
+            self._disarm()
+        finally:
+            self._is_open = False
+            self._close()
+
+    @property
+    def is_open(self) -> bool:
+        return self._is_open
+
+    def __enter__(self) -> Transport:
+        self.open()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    # -- the cycle ---------------------------------------------------------------------------
+    def read(self, deadline_ns: int) -> SensorFrame | None:
+        """The newest sensor frame received by `deadline_ns` (time.monotonic_ns), or None.
+
+        A frame the loop has already seen (same seq) counts as missing, so a backend that
+        re-delivers its last frame cannot hide a silent rig.
+        """
+        if not self._is_open:
+            raise TransportClosedError(f"{self.name}: read on a closed transport")
+        frame = self._read_internal(deadline_ns)
+        st = self.stats
+        if frame is None or frame.seq == self._last_seq:
+            st.missing_frames += 1
+            return None
+        st.frames_in += 1
+        if self._last_seq >= 0:
+            gap = (frame.seq - self._last_seq) & 0xFFFF
+            if gap > 1:
+                st.lost_frames += gap - 1
+        self._last_seq = frame.seq
+        self._last_rx_ns = frame.rx_ns
+        return frame
+
+    def write(self, cmd: CoilCommand) -> None:
+        """Send one command; a command answering the newest frame closes a round trip."""
+        if not self._is_open:
+            raise TransportClosedError(f"{self.name}: write on a closed transport")
+        self._write(cmd)
+        st = self.stats
+        st.frames_out += 1
+        if cmd.seq == self._last_seq and self._last_rx_ns:
+            rtt = time.monotonic_ns() - self._last_rx_ns
+            st.rtt_count += 1
+            st.rtt_sum_ns += rtt
+            if rtt > st.rtt_max_ns:
+                st.rtt_max_ns = rtt
+
+    def truth(self) -> tuple[float, float] | None:
+        """The true state (x1, x2) at the newest frame, where the backend knows it (virtual)."""
+        return None
+
+    def _check_open(self) -> None:
+        if not self._is_open:
+            raise TransportClosedError(f"{self.name}: transport is not open")
+
+    # -- backend hooks -----------------------------------------------------------------------
+    @classmethod
+    @abstractmethod
+    def from_options(cls, opts: TransportOptions) -> Transport:
+        """Build the backend from the run's options (the registry calls this)."""
+
+    @abstractmethod
+    def _open(self) -> RigInfo:
+        """Connect; return the rig's version and status. Raise TransportError on failure."""
+
+    @abstractmethod
+    def _arm(self, timeout_s: float) -> None:
+        """Arm the rig and wait (up to timeout_s) until it reports armed."""
+
+    @abstractmethod
+    def _disarm(self) -> None:
+        """Disarm the rig (best effort; must not raise on a dead link)."""
+
+    @abstractmethod
+    def _read_internal(self, deadline_ns: int) -> SensorFrame | None:
+        """The newest frame by the deadline (drop older ones, counting them), or None."""
+
+    @abstractmethod
+    def _write(self, cmd: CoilCommand) -> None:
+        """Encode and send one command."""
+
+    @abstractmethod
+    def _close(self) -> None:
+        """Release the link."""
