@@ -164,8 +164,8 @@ def _fmt(v: object, unit: str) -> str:
 def _print_summary(r: dict, out: Path | None) -> None:
     run, m = r["run"], r["metrics"]
     print(f"{run['controller']}: {run['mode']}, {run['discretization']}, "
-          f"T = {run['period_s']:g} s, feedback {run['feedback']}, noise {run['noise_std_m']:g} m, seed {run['seed']}, "
-          f"{run['duration_s']:g} s")
+          f"T = {run['period_s']:g} s, feedback {run['feedback']}, "
+          f"noise {run['noise_std_m']:g} m, seed {run['seed']}, {run['duration_s']:g} s")
     if r["diverged"]:
         print(f"DIVERGED at t = {r['diverged_at_s']:.4f} s (state left the envelope)")
     print(f"  settling time (5 %)   {_fmt(m['settling_time_s'], 's')}")

@@ -10,6 +10,7 @@ import pytest
 from maglev_hil.config import build_controller
 from maglev_hil.control.ppi import (
     MAX_ITERATIONS,
+    NEWTON_ITERATIONS,
     BatchPPI,
     Gains,
     PPIController,
@@ -88,21 +89,40 @@ def test_linear_p_pi_closed_loop_poles_match_characteristic_polynomial(plant_cfg
     assert np.max(np.abs(wrong @ coef_w - rec.x1[sel])) / np.max(np.abs(rec.x1[sel])) > 10 * rel
 
 
-@pytest.mark.parametrize("gains", [FT13, Gains(12.65, 3.45, 8.35, 0.75), Gains(5, 4, 30, 0.8)])
-def test_implicit_root_is_exact_to_a_few_ulps(gains):
-    """The returned u brackets the residual's sign change within a few ulps."""
+@pytest.mark.parametrize("gains", [FT13, Gains(12.65, 3.45, 8.35, 0.75), Gains(5, 4, 30, 0.8),
+                                   Gains(5, 4, 30, 0.7)])
+def test_implicit_root_matches_bisection_to_rounding(gains):
+    """Newton in (r, v) plus polish agrees with plain bisection on F(u) over random states from
+    1e-20 m to millimetres, from random starting guesses. Both are limited by F's own rounding
+    noise (w is a difference of terms ~1e3 times larger): 55 ulps was the worst measured over
+    3000 states for alpha = 0.7, so 64 ulps is the bound; F changes sign across it."""
     rng = np.random.default_rng(3)
     c = PPIController(gains, 1e-3, P, "implicit")
-    for _ in range(300):
-        x1, x2 = rng.normal() * 10.0 ** rng.uniform(-20, -3), rng.normal() * 1e-2
-        z = -hold_input(P) / gains.k3 + rng.normal() * 1e-4
+    for _ in range(400):
+        x1 = rng.normal() * 10.0 ** rng.uniform(-20, -3)
+        x2 = rng.normal() * 10.0 ** rng.uniform(-20, -1)
+        z = -hold_input(P) / gains.k3 + rng.normal() * 10.0 ** rng.uniform(-8, -3)
         coeffs = c._coefficients(x1, x2)
-        u = c._solve(*coeffs, z, 0.0)
+        c._v = rng.normal() * 0.01
+        u = c._solve(*coeffs, z, rng.normal() * 0.1)
         assert c.iterations <= MAX_ITERATIONS
         if u in (c.u_min, c.u_max):
             continue
-        step = 8 * math.ulp(u)
-        assert c._residual(u - step, *coeffs, z)[0] <= 0.0 <= c._residual(u + step, *coeffs, z)[0]
+        u_bisect = c._bracketed(*coeffs, z, 0.0)
+        assert abs(u - u_bisect) <= 64 * math.ulp(u)
+        step = 256 * math.ulp(u)
+        assert c._residual(u - step, *coeffs, z)[0] < 0.0 < c._residual(u + step, *coeffs, z)[0]
+
+
+def test_newton_solver_needs_few_iterations_on_a_trajectory():
+    c = PPIController(FT13, 1e-3, P, "implicit")
+    x1, x2, its = -5e-3, 0.0, []
+    for _ in range(1000):
+        u = c.update(x1, x2)
+        its.append(c.iterations)
+        x1, x2 = advance(x1, x2, u, 1e-3, P)
+    assert np.median(its) <= 4 and max(its) <= NEWTON_ITERATIONS  # never fell back
+    assert abs(x1) < 1e-18
 
 
 def test_implicit_law_holds_at_the_predicted_next_state():

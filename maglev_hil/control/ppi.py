@@ -16,10 +16,12 @@ paper's gains (the velocity loop gain T*l*k2 is about 14.5 for (14)):
   known terms (-mu*x2, -g0 and the input gain l(x1_k)) and u held for one period, the next state
   is affine in u, x_{k+1} = A + B*u with B > 0, so the residual
   F(u) = u + k2*[w(u)]^e1 + k3*(z + T*[w(u)]^e2),  w(u) = u0(x_{k+1}(u)),
-  is strictly increasing and has one root. It is found by a safeguarded Newton iteration inside
-  the input bounds (bisection whenever Newton leaves the bracket or stalls), to a few ulps in at
-  most ``MAX_ITERATIONS`` steps. This is the consistent implicit discretization of Polyakov,
-  Efimov & Brogliato (2019); it keeps finite-time convergence under sampling.
+  is strictly increasing and has one root. It is found by Newton's method in variables where the
+  law is smooth (see `PPIController._newton2`; 3-4 steps from the previous input), then a Newton
+  polish in u, to the rounding noise of F itself (within 64 ulps of bisection, measured); a
+  bracketed solver that cannot fail (at most ``MAX_ITERATIONS`` steps) is the fallback. This is
+  the consistent implicit discretization of Polyakov, Efimov & Brogliato (2019); it keeps
+  finite-time convergence under sampling.
 
 Output saturation to [u_min, u_max] with conditional-integration anti-windup: the integrator is
 frozen while the output is saturated and integrating would push it further into saturation.
@@ -41,7 +43,11 @@ from maglev_hil.plant import PlantParams, hold_input, input_gain_at
 
 Discretization = Literal["explicit", "implicit"]
 
-#: Upper bound on the implicit solver's iterations: bisection alone halves a bracket of width
+#: Newton steps in (r, v) before the bracketed solver takes over (quadratic convergence
+#: needs 3..6 from the previous sample's input).
+NEWTON_ITERATIONS = 30
+
+#: Upper bound on the bracketed solver's iterations: bisection alone halves a bracket of width
 #: 1e3 V to an ulp of 1e-3 V in about 70 steps, so 100 always reaches machine precision.
 MAX_ITERATIONS = 100
 
@@ -151,6 +157,7 @@ class PPIController:
         self._pred = Predictor.for_period(period_s, plant.mu)
         self.z = 0.0
         self.u = 0.0
+        self._v = 0.0
         self.saturated = False
         self.iterations = 0
         self._started = False
@@ -159,6 +166,7 @@ class PPIController:
         """Forget the integrator; the next update starts a new run."""
         self.z = 0.0
         self.u = 0.0
+        self._v = 0.0
         self.saturated = False
         self._started = False
 
@@ -190,10 +198,82 @@ class PPIController:
         return f, 1.0 + (g.k2 * e1 * aw ** (e1 - 1.0) + g.k3 * t * e2 * aw ** (e2 - 1.0)) * dw
 
     def _solve(self, a1, b1, a2, b2, z, guess: float) -> float:
-        """The root of the monotone residual in [u_min, u_max] (a bound if it lies outside)."""
+        """The root of the monotone residual, clamped to [u_min, u_max]."""
         if self.gains.alpha == 1.0:  # the linear law: F is affine in u, solve it exactly
             self.iterations = 0
             return _linear_root(self.gains, self.period_s, a1, b1, a2, b2, z)
+        u = self._newton2(a1, b1, a2, b2, z, guess)
+        if u is None:
+            return self._bracketed(a1, b1, a2, b2, z, guess)
+        return min(max(self._polish(u, a1, b1, a2, b2, z), self.u_min), self.u_max)
+
+    def _polish(self, u: float, a1, b1, a2, b2, z) -> float:
+        """A few Newton steps on F(u) itself, from the (r, v) solution.
+
+        Recovering u = (y - a1)/b1 from r cancels digits when y ~ a1 (up to ~100 ulps); F in u
+        is smooth there (the root is away from the cusps whenever that happens), so Newton
+        in u restores the last digits. A step that does not reduce |F| is refused.
+        """
+        f, df = self._residual(u, a1, b1, a2, b2, z)
+        for _ in range(4):
+            if f == 0.0 or not math.isfinite(df):
+                break
+            un = u - f / df
+            fn, dfn = self._residual(un, a1, b1, a2, b2, z)
+            if abs(fn) >= abs(f):
+                break
+            done = abs(un - u) <= 2.0 * math.ulp(u)
+            u, f, df = un, fn, dfn
+            if done:
+                break
+        return u
+
+    def _newton2(self, a1, b1, a2, b2, z, guess: float) -> float | None:
+        """Newton's method on the implicit law in the smooth variables (r, v); None if it fails.
+
+        In u, the residual has two cusps, [x1_{k+1}]^alpha and [w]^e2, where its slope is
+        infinite; Newton on u then bounces across the root and falls back to bisection (about
+        60 steps to machine precision). With r = [x1_{k+1}]^alpha and v = [w]^e2 as unknowns,
+            G1 = a2 + beta*([r]^(1/alpha) - a1) + k1*r - [v]^(1/e2)      (w's definition)
+            G2 = ([r]^(1/alpha) - a1)/b1 + k2*[v]^(e1/e2) + k3*(T*v + z) (the law, F = 0)
+        every power is >= 1, so both are C^1, and the Jacobian's determinant is at least
+        k1*k3*T > 0 everywhere: Newton converges quadratically from the previous input.
+        """
+        g, t = self.gains, self.period_s
+        ea, e1, e2 = g.exponents
+        p, q, s = 1.0 / ea, 1.0 / e2, e1 / e2
+        beta = b2 / b1
+        k1, k2, k3t = g.k1, g.k2, g.k3 * t
+        r = spow(a1 + b1 * guess, ea)
+        v = self._v  # the previous sample's predicted [u0]^e2: close to this one's
+        u_old = guess
+        du_old = math.inf
+        for i in range(1, NEWTON_ITERATIONS + 1):
+            ar, av = abs(r), abs(v)
+            y = math.copysign(ar**p, r)
+            g1 = a2 + beta * (y - a1) + k1 * r - math.copysign(av**q, v)
+            g2 = (y - a1) / b1 + k2 * math.copysign(av**s, v) + k3t * v + g.k3 * z
+            dy = p * ar ** (p - 1.0)
+            j11, j12 = beta * dy + k1, -q * av ** (q - 1.0)
+            j21, j22 = dy / b1, k2 * s * av ** (s - 1.0) + k3t
+            det = j11 * j22 - j12 * j21
+            r -= (g1 * j22 - j12 * g2) / det
+            v -= (j11 * g2 - j21 * g1) / det
+            u = (math.copysign(abs(r) ** p, r) - a1) / b1
+            du = abs(u - u_old)
+            # done when u moves by a few ulps, or stops shrinking once it is tiny (the
+            # rounding floor of the residuals)
+            if du <= 4.0 * math.ulp(u) or (du >= du_old and du <= 1e-12 * abs(u)):
+                self.iterations = i
+                self._v = v
+                return u
+            if not math.isfinite(u):
+                return None
+            u_old, du_old = u, du
+        return None
+
+    def _bracketed(self, a1, b1, a2, b2, z, guess: float) -> float:
+        """Safeguarded Newton on u inside [u_min, u_max]: slow near the cusps, never fails."""
         lo, hi = self.u_min, self.u_max
         f_lo, _ = self._residual(lo, a1, b1, a2, b2, z)
         if f_lo >= 0.0:
@@ -293,6 +373,7 @@ class BatchPPI:
         self.n = n
         self.z = np.zeros(n)
         self.u = np.full(n, hold_input(ctrl.plant))
+        self._v = np.zeros(n)
         self.saturated = np.zeros(n, dtype=bool)
         self._started = False
 
@@ -310,35 +391,59 @@ class BatchPPI:
         return f, df
 
     def _solve(self, a1, b1, a2, b2, z, guess):
+        """`PPIController._solve` with masks: Newton in (r, v), then Newton polish in u."""
         c = self.c
         if c.gains.alpha == 1.0:
             return _linear_root(c.gains, c.period_s, a1, b1, a2, b2, z)
-        lo = np.full(self.n, c.u_min)
-        hi = np.full(self.n, c.u_max)
-        f_lo, _ = self._residual(lo, a1, b1, a2, b2, z)
-        f_hi, _ = self._residual(hi, a1, b1, a2, b2, z)
-        at_lo, at_hi = f_lo >= 0.0, f_hi <= 0.0
-        u = np.clip(guess, c.u_min, c.u_max)
-        step_old = hi - lo
-        active = ~(at_lo | at_hi)
-        for _ in range(MAX_ITERATIONS):
-            if not active.any():
-                break
+        g, t = c.gains, c.period_s
+        ea, e1, e2 = g.exponents
+        p, q, s = 1.0 / ea, 1.0 / e2, e1 / e2
+        beta = b2 / b1
+        k1, k2, k3t = g.k1, g.k2, g.k3 * t
+        r = spow_array(a1 + b1 * guess, ea)
+        v = self._v.copy()
+        u = guess.copy()
+        du_old = np.full(self.n, np.inf)
+        active = np.ones(self.n, dtype=bool)
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            for _ in range(NEWTON_ITERATIONS):
+                ar, av = np.abs(r), np.abs(v)
+                y = ar**p * np.sign(r)
+                g1 = a2 + beta * (y - a1) + k1 * r - av**q * np.sign(v)
+                g2 = (y - a1) / b1 + k2 * av**s * np.sign(v) + k3t * v + g.k3 * z
+                dy = p * ar ** (p - 1.0)
+                j11, j12 = beta * dy + k1, -q * av ** (q - 1.0)
+                j21, j22 = dy / b1, k2 * s * av ** (s - 1.0) + k3t
+                det = j11 * j22 - j12 * j21
+                r = np.where(active, r - (g1 * j22 - j12 * g2) / det, r)
+                v = np.where(active, v - (j11 * g2 - j21 * g1) / det, v)
+                un = (np.abs(r) ** p * np.sign(r) - a1) / b1
+                du = np.abs(un - u)
+                done = (du <= 4.0 * np.spacing(np.abs(un))) | (
+                    (du >= du_old) & (du <= 1e-12 * np.abs(un)))
+                u = np.where(active, un, u)
+                du_old = np.where(active, du, du_old)
+                active &= ~done
+                if not active.any():
+                    break
+            failed = active | ~np.isfinite(u)
+            self._v = np.where(failed, self._v, v)
+            # polish, as in the scalar controller: steps that do not reduce |F| are refused
             f, df = self._residual(u, a1, b1, a2, b2, z)
-            active &= f != 0.0
-            lo = np.where(active & (f < 0.0), u, lo)
-            hi = np.where(active & (f > 0.0), u, hi)
-            with np.errstate(divide="ignore", invalid="ignore"):
-                newton = u - f / df
-            take = (lo < newton) & (newton < hi) & (np.abs(u - newton) * 2.0 < step_old)
-            u_next = np.where(take, newton, 0.5 * (lo + hi))
-            step_old = np.where(take, np.abs(u - newton), hi - lo)
-            tol = 4.0 * np.spacing(np.maximum(np.abs(lo), np.abs(hi)))
-            done = (u_next == u) | (hi - lo <= tol)
-            u = np.where(active, u_next, u)
-            active &= ~done
-        u = np.where(at_lo, c.u_min, u)
-        return np.where(at_hi, c.u_max, u)
+            live = ~failed
+            for _ in range(4):
+                live &= (f != 0.0) & np.isfinite(df)
+                if not live.any():
+                    break
+                un = u - f / df
+                fn, dfn = self._residual(un, a1, b1, a2, b2, z)
+                live &= np.abs(fn) < np.abs(f)
+                finished = np.abs(un - u) <= 2.0 * np.spacing(np.abs(u))
+                u, f, df = np.where(live, un, u), np.where(live, fn, f), np.where(live, dfn, df)
+                live &= ~finished
+        for i in np.flatnonzero(failed):  # rare: the scalar bracketed solver never fails
+            u[i] = c._bracketed(a1[i], b1[i], a2[i], b2[i], z[i], float(guess[i]))
+        return np.clip(u, c.u_min, c.u_max)
 
     def update(self, x1: np.ndarray, x2: np.ndarray) -> np.ndarray:
         c, g = self.c, self.c.gains
