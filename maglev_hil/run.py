@@ -59,7 +59,15 @@ CONTROLLER_INJECTIONS = ("controller-nan", "controller-blowup")
 
 def add_run_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
     """The main job's options (the CLI wires them with no subcommand)."""
-    g = parser.add_argument_group("closed-loop run")
+    group = parser.add_argument_group("closed-loop run")
+    taken = parser._option_string_actions  # the CLI may already have added --plant etc.
+
+    class _Group:
+        def add_argument(self, *flags: str, **kw: Any) -> None:
+            if not any(f in taken for f in flags):
+                group.add_argument(*flags, **kw)
+
+    g = _Group()
     g.add_argument("--transport", metavar="NAME",
                    help=f"the rig link: {', '.join(sorted(BACKENDS))}")
     g.add_argument("--controller", metavar="FILE", type=Path, default=DEFAULT_CONTROLLER,
