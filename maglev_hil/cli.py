@@ -133,9 +133,10 @@ def _simulate(argv: Sequence[str]) -> int:
         return _fail(f"--out {args.out}: unknown format {args.out.suffix!r} (use .npz or .csv)")
     pc = load_plant(args.plant)
     cc = load_controller(args.controller)
-    if args.x0 is not None and abs(args.x0[0]) >= pc.envelope.x1_m:
-        return _fail(f"--x0: x1 = {args.x0[0]} m lies outside the envelope "
-                     f"|x1| < {pc.envelope.x1_m} m of {pc.source}")
+    if args.x0 is not None and not (abs(args.x0[0]) < pc.envelope.x1_m
+                                    and abs(args.x0[1]) < pc.envelope.x2_mps):
+        return _fail(f"--x0: {args.x0[0]},{args.x0[1]} lies outside the envelope |x1| < "
+                     f"{pc.envelope.x1_m} m, |x2| < {pc.envelope.x2_mps} m/s of {pc.source}")
     spec = RunSpec(mode=args.mode, duration_s=args.duration, period_s=args.period_s,
                    discretization=args.discretization, feedback=args.feedback,
                    noise_std_m=args.noise_std, seed=args.seed, x0=args.x0)

@@ -8,6 +8,7 @@ fall back to a default. Files are read with yaml.safe_load.
 from __future__ import annotations
 
 import math
+import re
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -25,6 +26,8 @@ CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
 class ConfigError(ValueError):
     """A bad config: the message is one line naming the file and the key."""
 
+
+_YAML11_EXP_FLOAT = re.compile(r"[-+]?[0-9]+(\.[0-9]*)?[eE][-+]?[0-9]+")
 
 # -- a tiny schema: key -> (type, check or None, default; REQUIRED if it must be given) -------
 REQUIRED = object()
@@ -56,9 +59,9 @@ Schema = Mapping[str, "tuple[type | tuple[type, ...], Check | None, Any] | Mappi
 def _validate(data: Any, schema: Schema, where: str, path: str = "") -> dict[str, Any]:
     """Check `data` against `schema`; returns a plain dict with defaults filled in."""
     if not isinstance(data, Mapping):
-        raise ConfigError(f"{where}: {path or 'top level'}: expected a mapping, got "
+        raise ConfigError(f"{where}: {path.rstrip('.') or 'top level'}: expected a mapping, got "
                           f"{type(data).__name__}")
-    unknown = sorted(set(data) - set(schema))
+    unknown = sorted(set(data) - set(schema), key=str)
     if unknown:
         raise ConfigError(f"{where}: {path}{unknown[0]}: unknown key "
                           f"(expected one of: {', '.join(schema)})")
@@ -77,6 +80,9 @@ def _validate(data: Any, schema: Schema, where: str, path: str = "") -> dict[str
         value = data[key]
         floaty = typ is float or (isinstance(typ, tuple) and float in typ)
         if floaty and isinstance(value, int) and not isinstance(value, bool):
+            value = float(value)
+        if floaty and isinstance(value, str) and _YAML11_EXP_FLOAT.fullmatch(value.strip()):
+            # YAML 1.1 (PyYAML) reads 1e-3 without a dot as a string; everybody means a number
             value = float(value)
         if isinstance(value, bool) and typ is not bool or not isinstance(value, typ):
             tname = typ.__name__ if isinstance(typ, type) else "/".join(t.__name__ for t in typ)
@@ -173,6 +179,9 @@ def load_plant(path: str | Path) -> PlantConfig:
     if abs(x0[0]) >= env.x1_m:
         raise ConfigError(f"{where}: initial_state.x1_m: must lie inside envelope.x1_m, "
                           f"got {x0[0]}")
+    if abs(x0[1]) >= env.x2_mps:
+        raise ConfigError(f"{where}: initial_state.x2_mps: must lie inside envelope.x2_mps, "
+                          f"got {x0[1]}")
     return PlantConfig(params, x0, SensorConfig(**d["sensor"]), env, where)
 
 
