@@ -87,8 +87,9 @@ class CanDecoder:
     ``foreign``, not an error: several rigs share the bus). It never raises on bad input.
     """
 
-    def __init__(self, node_id: int | None = None) -> None:
+    def __init__(self, node_id: int | None = None, check_counters: bool = True) -> None:
         self.node_id = node_id
+        self.check_counters = check_counters  # False: CRC/length/fields only (fuzz, sniffers)
         self.errors: Counter[Reason] = Counter()
         self.last_error: DecodeError | None = None
         self.received = 0
@@ -110,7 +111,7 @@ class CanDecoder:
             self.errors[exc.reason] += 1
             self.last_error = exc
             return None
-        if msg.COUNTER_CHECKED:
+        if self.check_counters and msg.COUNTER_CHECKED:
             reason = self.counters.check(arbitration_id, data[1] & 0xF)
             if reason is not None:
                 self.errors[reason] += 1

@@ -62,7 +62,8 @@ class StreamDecoder:
     at most the last 11 bytes of an unterminated chunk are kept.
     """
 
-    def __init__(self) -> None:
+    def __init__(self, check_counters: bool = True) -> None:
+        self.check_counters = check_counters  # False: CRC/length/fields only (fuzz, sniffers)
         self._buf = b""
         self._overlong = False  # the kept tail was preceded by more bytes in its chunk
         self.errors: Counter[Reason] = Counter()
@@ -98,7 +99,7 @@ class StreamDecoder:
             return None
         if overlong:  # the bytes before this good frame were a cut frame or noise
             self._refuse(DecodeError(Reason.BAD_LENGTH, "bytes before a frame without 0x00"))
-        if msg.COUNTER_CHECKED:
+        if self.check_counters and msg.COUNTER_CHECKED:
             reason = self.counters.check(msg.MSG_TYPE, frame_counter(msg))
             if reason is not None:
                 self._refuse(DecodeError(reason, type(msg).__name__))
