@@ -84,9 +84,11 @@ def add_run_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParse
                    help="virtual sensor noise std [m] (default: the plant config's)")
     g.add_argument("--seed", metavar="N", type=int, default=0,
                    help="virtual sensor noise seed (default: 0, as `simulate`)")
-    g.add_argument("--rt", action=argparse.BooleanOptionalAction, default=False,
-                   help="real-time set-up: SCHED_FIFO, CPU affinity, mlockall, gc off "
-                        "(default: --no-rt; each step reports done / not permitted)")
+    g.add_argument("--rt", action=argparse.BooleanOptionalAction, default=True,
+                   help="real-time set-up where permitted: SCHED_FIFO, CPU affinity, mlockall, "
+                        "timer slack, gc frozen and off; each step reports done / not "
+                        "permitted and the run goes on without it (default: --rt; ignored "
+                        "with --free-run, which must not hog a CPU at RT priority)")
     g.add_argument("--rt-priority", metavar="P", type=int, default=80,
                    help="SCHED_FIFO priority with --rt (default: 80)")
     g.add_argument("--cpu", metavar="N", type=int, default=None,
@@ -275,7 +277,7 @@ def run_main(args: argparse.Namespace) -> int:
     rt: RealtimeSession | None = None
     old_switch = sys.getswitchinterval()
     try:
-        if args.rt:
+        if args.rt and not args.free_run:
             rt = setup_realtime(args.rt_priority, args.cpu)
         # a thread that wants the GIL waits at most this long for the loop to let it go,
         # and the loop as long for the writer
@@ -314,7 +316,8 @@ def run_main(args: argparse.Namespace) -> int:
             "rate_hz": args.rate_hz, "seed": args.seed,
             "noise_std_m": (pc.sensor.noise_std_m if args.noise_std is None
                             else args.noise_std),
-            "free_run": args.free_run, "dry_run": args.dry_run, "rt": args.rt,
+            "free_run": args.free_run, "dry_run": args.dry_run,
+            "rt": bool(args.rt and not args.free_run),
             "stopped_by": result.stopped_by if result.stopped_by != "signal"
             else loop.stop_reason, "slots": result.slots,
             "log_file": str(args.log) if args.log is not None else None,

@@ -1,0 +1,109 @@
+"""The main job end to end: `maglev-hil --transport virtual` and its errors."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+from loop_helpers import run_job, run_json
+
+from maglev_hil import exitcodes
+from maglev_hil.config import CONFIG_DIR, DEFAULT_CONTROLLER, load_controller
+from maglev_hil.metrics import compute_metrics
+from maglev_hil.sim import RunSpec, simulate
+
+TIMING_KEYS = {"cycles", "deadline_misses", "skipped_cycles", "period_error_us", "compute_us"}
+
+
+@pytest.mark.parametrize("name", ["ppi", "ft_ppi_experiment"])
+def test_free_run_json_matches_the_simulator(plant_cfg, name):
+    """10,000 cycles, exit 0, one JSON object with the documented keys; the metrics are the
+    simulator's (the same discrete maths and noise stream: only the window's last sample,
+    t = 10 s, which the loop's 10,000 cycles do not reach, differs)."""
+    f = CONFIG_DIR / "controllers" / f"{name}.yaml"
+    rc, out, err = run_json(["--transport", "virtual", "--free-run", "--controller", str(f)])
+    assert rc == exitcodes.OK, err
+    assert {"diverged", "metrics", "timing", "safety"} <= set(out)
+    assert out["diverged"] is False and out["safety"]["faults"] == []
+    assert set(out["timing"]) >= TIMING_KEYS
+    assert set(out["timing"]["compute_us"]) == {"p50", "p99", "max"}
+    assert out["timing"]["cycles"] == 10_000
+    rec = simulate(plant_cfg, load_controller(f), RunSpec(duration_s=10.0))
+    ref = compute_metrics(rec.t, rec.x1, rec.y, rec.f_u).to_dict()
+    m = out["metrics"]
+    for key in ("settling_time_s", "energy_j", "overshoot_m", "rise_time_s"):
+        assert m[key] == pytest.approx(ref[key], rel=1e-12), key
+    for key in ("std_residual_m", "std_residual_true_m", "iae_m_s"):
+        assert m[key] == pytest.approx(ref[key], rel=1e-3), key
+    assert abs(m["mean_residual_m"] - ref["mean_residual_m"]) < 1e-8
+
+
+def test_real_time_default_run_agrees_with_the_simulators_spread(plant_cfg):
+    """The real main job (console script, real time, default controller): 2 s here to keep
+    the suite fast; every slot is run or skipped, and the metrics fall in the spread of
+    seeded simulator runs (the same controller, noise and seed 0)."""
+    proc = subprocess.run([sys.executable, "-m", "maglev_hil.run", "--transport", "virtual",
+                           "--duration", "2", "--json"], capture_output=True, text=True,
+                          timeout=60)
+    assert proc.returncode == exitcodes.OK, proc.stderr
+    out = json.loads(proc.stdout)
+    t = out["timing"]
+    assert t["cycles"] + t["skipped_cycles"] == 2000
+    assert t["period_error_us"]["p50"] is not None
+    cc = load_controller(DEFAULT_CONTROLLER)
+    ref = [compute_metrics(r.t, r.x1, r.y, r.f_u).settling_time_s for r in
+           (simulate(plant_cfg, cc, RunSpec(duration_s=1.0, seed=s)) for s in range(3))]
+    assert min(ref) - 0.005 <= out["metrics"]["settling_time_s"] <= max(ref) + 0.005
+    assert out["metrics"]["final_abs_x1_m"] < 1e-4
+
+
+def _one_line_error(rc: int, err: str) -> str:
+    assert rc == exitcodes.BAD_INPUT
+    assert "Traceback" not in err
+    errors = [ln for ln in err.strip().splitlines() if "error:" in ln]
+    assert len(errors) == 1
+    return errors[0]
+
+
+@pytest.mark.parametrize("argv, words", [
+    (["--transport", "nope"], "unknown transport 'nope'"),
+    ([], "--transport is required"),
+    (["--transport", "virtual", "--controller", "/no/such.yaml"], "no such config file"),
+    (["--transport", "virtual", "--duration", "-1"], "--duration"),
+    (["--transport", "virtual", "--inject", "melt@3"], "bad injection"),
+    (["--transport", "virtual", "--log", "/tmp/x.txt"], ".npz or .csv"),
+])
+def test_usage_errors_are_one_line(argv, words):
+    rc, out, err = run_job(argv)
+    assert words in _one_line_error(rc, err) and out == ""
+
+
+def test_bad_config_names_file_and_key(tmp_path: Path):
+    bad = tmp_path / "c.yaml"
+    bad.write_text("name: x\nlaw: ppi\ngains: {k1: 1.0, k2: -2.0, k3: 3.0}\n")
+    rc, _, err = run_job(["--transport", "virtual", "--controller", str(bad)])
+    line = _one_line_error(rc, err)
+    assert str(bad) in line and "gains.k2" in line
+
+
+@pytest.mark.parametrize("entry", [[sys.executable, "-m", "maglev_hil.run"], ["maglev-hil"]])
+@pytest.mark.parametrize("argv", [["--transport", "virtual", "--duration"],
+                                  ["--transport", "bogus"],
+                                  ["--transport", "virtual", "--safety", "/nope.yaml"]])
+def test_entry_points_fail_without_traceback(entry, argv):
+    proc = subprocess.run([*entry, *argv], capture_output=True, text=True, timeout=60)
+    _one_line_error(proc.returncode, proc.stderr)
+    assert proc.stdout == ""
+
+
+def test_human_summary_and_csv_log(tmp_path: Path):
+    log = tmp_path / "run.csv"
+    rc, out, _ = run_job(["--transport", "virtual", "--free-run", "--duration", "0.5",
+                          "--log", str(log), "--no-progress"])
+    assert rc == exitcodes.OK
+    assert "settling time" in out and "compute [us]" in out and "no fault" in out
+    lines = log.read_text().splitlines()
+    assert lines[0].startswith("cycle,slot,t_s") and len(lines) == 1 + 500 + 1

@@ -1,0 +1,130 @@
+"""The transport interface and the virtual rig: lifecycle, frames, stats, the plant's clock."""
+
+from __future__ import annotations
+
+import math
+import time
+
+import pytest
+
+from maglev_hil.config import CONFIG_DIR, load_controller
+from maglev_hil.sim import RunSpec, simulate
+from maglev_hil.transport import (
+    PROTOCOL_VERSION,
+    TransportClosedError,
+    TransportError,
+    TransportOptions,
+    UnknownTransportError,
+    create_transport,
+    make_command,
+)
+from maglev_hil.transport.virtual import VirtualTransport, parse_injections
+
+
+def _virtual(plant_cfg, **kw) -> VirtualTransport:
+    t = create_transport("virtual", TransportOptions(plant=plant_cfg, **kw))
+    assert isinstance(t, VirtualTransport)
+    return t
+
+
+def test_registry_unknown_name_is_a_usage_error():
+    with pytest.raises(UnknownTransportError, match="unknown transport 'serial9'.*virtual"):
+        create_transport("serial9", TransportOptions())
+
+
+def test_closed_transport_refuses_io_and_close_is_idempotent(plant_cfg):
+    t = _virtual(plant_cfg, free_run=True)
+    with pytest.raises(TransportClosedError):
+        t.read(0)
+    info = t.open()
+    assert info.protocol_version == PROTOCOL_VERSION
+    t.close()
+    t.close()
+    assert not t.is_open
+    with pytest.raises(TransportClosedError):
+        t.write(make_command(0, 1.0))
+
+
+def test_context_manager_closes(plant_cfg):
+    with _virtual(plant_cfg, free_run=True) as t:
+        assert t.is_open
+        assert t.read(0) is not None
+    assert not t.is_open
+
+
+def test_frames_carry_seq_rig_time_and_status(plant_cfg):
+    with _virtual(plant_cfg, free_run=True) as t:
+        f0 = t.read(0)
+        assert f0 is not None and not f0.armed and f0.sensor_valid and not f0.faulted
+        t.arm()
+        t.write(make_command(f0.seq, 0.5))
+        f1 = t.read(0)
+        assert f1 is not None and f1.armed
+        assert (f0.seq, f1.seq) == (0, 1)
+        assert (f0.rig_time_us, f1.rig_time_us) == (0, 1000)
+        assert t.stats.frames_in == 2 and t.stats.frames_out == 1
+        assert t.stats.rtt_count == 1
+
+
+def test_unarmed_or_disabled_commands_do_not_drive_the_coil(plant_cfg):
+    """The disc stays on its support: 0 V unless armed and enabled."""
+    with _virtual(plant_cfg, free_run=True) as t:
+        f = t.read(0)
+        t.write(make_command(f.seq, 8.0))  # not armed
+        t.read(0)
+        t.arm()
+        t.write(make_command(1, 8.0, enable=False))
+        for _ in range(20):
+            t.read(0)
+        assert t.x1 == plant_cfg.x0[0] and t.u == 0.0
+        t.write(make_command(2, 8.0))
+        t.read(0)
+        t.read(0)
+        assert t.x1 > plant_cfg.x0[0]  # now it lifts
+
+
+def test_free_run_reproduces_the_sampled_simulator(plant_cfg):
+    """The same SimulatedSensor and plant.advance: the same sequence, bit for bit."""
+    cc = load_controller(CONFIG_DIR / "controllers" / "ppi.yaml")
+    rec = simulate(plant_cfg, cc, RunSpec(duration_s=0.3, seed=3))
+    with _virtual(plant_cfg, free_run=True, seed=3) as t:
+        t.arm()
+        for k in range(len(rec.t) - 1):
+            f = t.read(0)
+            assert f.x1_m == rec.y[k]
+            assert t.truth() == (rec.x1[k], rec.x2[k])
+            t.write(make_command(f.seq, float(rec.u[k])))
+
+
+def test_real_time_advances_by_elapsed_time(plant_cfg):
+    """A late read costs plant time: the rig clock follows the wall clock, not the cycles."""
+    with _virtual(plant_cfg) as t:
+        t.read(0)
+        time.sleep(0.02)
+        f = t.read(0)
+        assert f.rig_time_us >= 19_000
+
+
+def test_repeated_frames_count_as_missing_and_gaps_as_lost(plant_cfg):
+    with _virtual(plant_cfg, free_run=True, inject=("silence@2",)) as t:
+        assert t.read(0) is not None and t.read(0) is not None
+        assert t.read(0) is None and t.read(0) is None
+        assert t.stats.missing_frames == 2
+
+
+def test_injection_specs_are_validated():
+    assert parse_injections(["stuck@5", "knock@9"]) == {"stuck": 5, "knock": 9}
+    for bad in ("stuck", "stuck@x", "melt@3"):
+        with pytest.raises(ValueError, match="bad injection"):
+            parse_injections([bad])
+
+
+def test_injected_nan_and_rig_fault(plant_cfg):
+    with _virtual(plant_cfg, free_run=True, inject=("sensor-nan@1", "rig-fault@2")) as t:
+        assert math.isfinite(t.read(0).x1_m)
+        f1 = t.read(0)
+        assert math.isnan(f1.x1_m) and not f1.sensor_valid and not f1.faulted
+        f2 = t.read(0)
+        assert f2.faulted and f2.fault_code == 0x10
+        with pytest.raises(TransportError, match="fault"):
+            t.arm()
