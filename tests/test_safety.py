@@ -156,8 +156,10 @@ def test_signal_mid_run_stops_cleanly(tmp_path: Path, sig: signal.Signals):
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         env={**os.environ, "PYTHONUNBUFFERED": "1"})
     assert proc.stderr is not None
-    first = proc.stderr.readline()  # the first progress line: the loop is running
-    assert "cycles" in first
+    line = proc.stderr.readline()  # the first progress line: the loop is running
+    while line and "cycles" not in line:  # (after the real-time set-up's report)
+        line = proc.stderr.readline()
+    assert "cycles" in line
     proc.send_signal(sig)
     out, err = proc.communicate(timeout=30)
     assert proc.returncode == exitcodes.OK, err
