@@ -1,0 +1,89 @@
+#!/usr/bin/env python3
+"""Benchmark the Python codec: encode + decode of one SensorFrame and one CoilCommand.
+
+One "pair" = encode and decode a SensorFrame plus encode and decode a CoilCommand, i.e. the
+codec's share of one 1 kHz control cycle on each side. Printed per mapping as the median
+and best of several repeats (microseconds per pair). Target: <= 10 us per pair.
+
+    python tools/bench_protocol.py [--number 100000] [--repeat 7]
+"""
+
+from __future__ import annotations
+
+import argparse
+import platform
+import statistics
+import sys
+import timeit
+
+from firmware_protocol import (
+    CanDecoder,
+    CoilCommand,
+    SensorFrame,
+    StreamDecoder,
+    decode_can,
+    decode_serial_frame,
+    encode_can,
+    encode_serial,
+)
+
+SF = SensorFrame(17, 40_000, 8_000, 7_950, 0b1101)
+CC = CoilCommand(3, 17, 1_250, -800, True)
+
+
+def pair_can() -> None:
+    arb, data = encode_can(SF, 1)
+    decode_can(arb, data)
+    arb, data = encode_can(CC, 1)
+    decode_can(arb, data)
+
+
+def pair_serial() -> None:
+    decode_serial_frame(encode_serial(SF)[:-1])
+    decode_serial_frame(encode_serial(CC)[:-1])
+
+
+def _receivers() -> tuple[object, object]:
+    """The same pair through the stateful receivers (counter check, stream framing)."""
+    can_rx = CanDecoder(node_id=1)
+    ser_rx = StreamDecoder()
+    state = {"n": 0}
+
+    def can_rx_pair() -> None:
+        n = state["n"] = (state["n"] + 1) & 0xFF
+        arb, data = encode_can(SensorFrame(n, 40_000, 8_000, 7_950, 0b1101), 1)
+        can_rx.feed(arb, data)
+        arb, data = encode_can(CoilCommand(n & 0xF, n, 1_250, -800, True), 1)
+        can_rx.feed(arb, data)
+
+    def serial_rx_pair() -> None:
+        n = state["n"] = (state["n"] + 1) & 0xFF
+        ser_rx.feed(encode_serial(SensorFrame(n, 40_000, 8_000, 7_950, 0b1101)))
+        ser_rx.feed(encode_serial(CoilCommand(n & 0xF, n, 1_250, -800, True)))
+
+    return can_rx_pair, serial_rx_pair
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--number", type=int, default=100_000)
+    parser.add_argument("--repeat", type=int, default=7)
+    args = parser.parse_args(argv)
+    can_rx_pair, serial_rx_pair = _receivers()
+    print(f"python {platform.python_version()} on {platform.machine()}, "
+          f"{args.repeat} x {args.number} pairs")  # fmt: skip
+    for name, fn in (
+        ("CAN    encode+decode", pair_can),
+        ("serial encode+decode", pair_serial),
+        ("CAN    encode+CanDecoder.feed", can_rx_pair),
+        ("serial encode+StreamDecoder.feed", serial_rx_pair),
+    ):
+        runs = timeit.repeat(fn, number=args.number, repeat=args.repeat)  # type: ignore[arg-type]
+        per = [t / args.number * 1e6 for t in runs]
+        print(f"  {name:34s} median {statistics.median(per):5.2f} us/pair, "
+              f"best {min(per):5.2f} us/pair")  # fmt: skip
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
