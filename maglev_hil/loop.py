@@ -255,8 +255,8 @@ class ControlLoop:
                             u_cmd = sup.limit(u_ctrl, dt_s, k, t_s)
                         else:
                             u_cmd = 0.0
-                    else:
-                        u_cmd = 0.0
+                    else:  # rejected: the safe value on a fault, else hold (stale frame)
+                        u_cmd = sup.limit(u_applied, dt_s, k, t_s)
                 enable = sup.active
                 if not enable:
                     u_cmd = 0.0

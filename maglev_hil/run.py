@@ -309,7 +309,8 @@ def run_main(args: argparse.Namespace) -> int:
         "metrics": metrics,
         "timing": timing,
         "safety": {"faults": [fault.to_dict()] if fault is not None else [],
-                   "slew_limited_cycles": supervisor.slew_limited},
+                   "slew_limited_cycles": supervisor.slew_limited,
+                   "stale_frames": supervisor.stale_frames},
         "run": {
             "transport": args.transport, "controller": cc.name, "controller_file": cc.source,
             "plant_file": pc.source, "safety_file": sc.source, "duration_s": args.duration,

@@ -3,8 +3,10 @@
 It sits between controller and transport and checks, every cycle:
 
 * the sensor frame: a fault the rig reports, NaN, the rig's sensor-valid bit, the sensor's
-  range, a stuck value (the same reading for `stuck_frames` frames), the frame's age;
-* the sensor timeout: `timeout_frames` consecutive cycles without a new frame;
+  range, a stuck value (the same reading for `stuck_frames` frames), the frame's age (a frame
+  older than max_frame_age_s is not used: a host stall is not a sensor fault by itself);
+* the sensor timeout: `timeout_frames` consecutive cycles without a fresh frame (missing or
+  stale);
 * the position envelope |x1| <= x1_max_m on the measured position;
 * the controller's output: NaN, or outside [min_v, max_v]. The controller already saturates
   to its own bounds with anti-windup, so an output beyond the safety bounds means the
@@ -42,12 +44,11 @@ class FaultKind(enum.IntEnum):
     SENSOR_INVALID = 3
     SENSOR_RANGE = 4
     SENSOR_STUCK = 5
-    FRAME_STALE = 6
-    SENSOR_TIMEOUT = 7
-    ENVELOPE = 8
-    CONTROLLER_NAN = 9
-    CONTROLLER_BOUNDS = 10
-    LOOP_ERROR = 11
+    SENSOR_TIMEOUT = 6  # no usable frame (missing or stale) for timeout_frames cycles
+    ENVELOPE = 7
+    CONTROLLER_NAN = 8
+    CONTROLLER_BOUNDS = 9
+    LOOP_ERROR = 10
 
     @property
     def key(self) -> str:
@@ -132,6 +133,7 @@ class Supervisor:
         self.fault: Fault | None = None
         self.u_prev = SAFE_V
         self.slew_limited = 0  # cycles the slew limit clamped the command
+        self.stale_frames = 0  # frames too old to use (counted toward the timeout)
         self._missed = 0
         self._stuck_value = float("nan")
         self._stuck_count = 0
@@ -161,7 +163,6 @@ class Supervisor:
     # -- checks --------------------------------------------------------------------------------
     def check_frame(self, frame: SensorFrame, now_ns: int, cycle: int, t_s: float) -> bool:
         """Validate a new frame; False (and a latched fault) if it must not be used."""
-        self._missed = 0
         c = self.cfg
         y = frame.x1_m
         if frame.faulted:
@@ -175,9 +176,11 @@ class Supervisor:
             self.trip(FaultKind.SENSOR_RANGE, cycle, t_s,
                       f"sensor reading {y:.6g} m outside its range +-{c.sensor_range_m:g} m")
         elif now_ns - frame.rx_ns > self._age_ns:
-            self.trip(FaultKind.FRAME_STALE, cycle, t_s,
-                      f"sensor frame {(now_ns - frame.rx_ns) / 1e6:.3f} ms old "
-                      f"(limit {c.max_frame_age_s * 1e3:g} ms)")
+            # too old to act on (the host stalled after receiving it): not used, and it
+            # counts toward the sensor timeout like a missing frame; one stall is not a fault
+            self.stale_frames += 1
+            self.no_frame(cycle, t_s)
+            return False
         elif not -c.x1_max_m <= y <= c.x1_max_m:
             self.trip(FaultKind.ENVELOPE, cycle, t_s,
                       f"position x1 = {y * 1e3:.3f} mm outside the envelope "
@@ -191,14 +194,17 @@ class Supervisor:
             else:
                 self._stuck_value = y
                 self._stuck_count = 1
-        return self.state is not State.FAULT
+        if self.state is State.FAULT:
+            return False
+        self._missed = 0
+        return True
 
     def no_frame(self, cycle: int, t_s: float) -> bool:
-        """A cycle without a new frame; False once `timeout_frames` in a row are missing."""
+        """A cycle without a usable frame; False once `timeout_frames` in a row had none."""
         self._missed += 1
         if self._missed >= self.cfg.timeout_frames:
             self.trip(FaultKind.SENSOR_TIMEOUT, cycle, t_s,
-                      f"sensor timeout: no frame for {self._missed} cycles")
+                      f"sensor timeout: no fresh frame for {self._missed} cycles")
         return self.state is not State.FAULT
 
     def limit(self, u: float, dt_s: float, cycle: int, t_s: float) -> float:

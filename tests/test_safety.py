@@ -105,8 +105,13 @@ def test_supervisor_units_stale_frame_range_and_latch():
     sup.activate()
     assert sup.check_frame(_frame(0.001, rx_ns=0), 1_000_000, 0, 0.0)
     assert sup.limit(1.0, 1e-3, 0, 0.0) == 1.0
+    # a stale frame is not used and counts toward the timeout, but alone is no fault
     assert not sup.check_frame(_frame(0.001, rx_ns=0), 10_000_000, 1, 0.001)
-    assert sup.fault.kind is FaultKind.FRAME_STALE and "ms old" in sup.fault.message
+    assert sup.fault is None and sup.stale_frames == 1
+    assert sup.check_frame(_frame(0.0011, rx_ns=0), 1_000_000, 2, 0.002)  # resets the count
+    for k in range(3, 3 + 10):
+        sup.check_frame(_frame(0.001, rx_ns=0), 10_000_000, k, k * 1e-3)
+    assert sup.fault.kind is FaultKind.SENSOR_TIMEOUT and sup.fault.cycle == 12
     assert sup.state is State.FAULT
     assert sup.limit(1.0, 1e-3, 2, 0.002) == 0.0  # latched
     sup.activate()
