@@ -354,6 +354,9 @@ class PPIController:
         self._started = True
         us = hold_input(self.plant)
         self.u = us
+        g = self.gains
+        ea, e1, e2 = g.exponents
+        self._v = spow(a2 + b2 * us + g.k1 * spow(a1 + b1 * us, ea), e2)
         if self.bumpless:
             g = self.gains
             ea, e1, e2 = g.exponents
@@ -402,45 +405,45 @@ class BatchPPI:
         k1, k2, k3t = g.k1, g.k2, g.k3 * t
         r = spow_array(a1 + b1 * guess, ea)
         v = self._v.copy()
-        u = guess.copy()
-        du_old = np.full(self.n, np.inf)
+        k3z, k2s = g.k3 * z, k2 * s
+        tol = 1e-13 * (np.abs(guess) + 1e-3)
+        # Every run takes the same Newton steps until all are done (a converged run only moves
+        # by rounding): numpy's per-call cost, not the runs, sets the price of an iteration,
+        # so the step is written with as few array operations as it takes ([r]^p = |r|^(p-1) r).
         active = np.ones(self.n, dtype=bool)
         with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
             for _ in range(NEWTON_ITERATIONS):
                 ar, av = np.abs(r), np.abs(v)
-                y = ar**p * np.sign(r)
-                g1 = a2 + beta * (y - a1) + k1 * r - av**q * np.sign(v)
-                g2 = (y - a1) / b1 + k2 * av**s * np.sign(v) + k3t * v + g.k3 * z
-                dy = p * ar ** (p - 1.0)
-                j11, j12 = beta * dy + k1, -q * av ** (q - 1.0)
-                j21, j22 = dy / b1, k2 * s * av ** (s - 1.0) + k3t
-                det = j11 * j22 - j12 * j21
-                r = np.where(active, r - (g1 * j22 - j12 * g2) / det, r)
-                v = np.where(active, v - (j11 * g2 - j21 * g1) / det, v)
-                un = (np.abs(r) ** p * np.sign(r) - a1) / b1
-                du = np.abs(un - u)
-                done = (du <= 4.0 * np.spacing(np.abs(un))) | (
-                    (du >= du_old) & (du <= 1e-12 * np.abs(un)))
-                u = np.where(active, un, u)
-                du_old = np.where(active, du, du_old)
-                active &= ~done
+                ar_p1, av_q1, av_s1 = ar ** (p - 1.0), av ** (q - 1.0), av ** (s - 1.0)
+                ym = ar_p1 * r - a1
+                g1 = a2 + beta * ym + k1 * r - av_q1 * v
+                g2 = ym / b1 + k2 * av_s1 * v + k3t * v + k3z
+                dy = p * ar_p1
+                j11, j12 = beta * dy + k1, q * av_q1  # j12 with its sign flipped
+                j21, j22 = dy / b1, k2s * av_s1 + k3t
+                det = j11 * j22 + j12 * j21
+                dr = (g1 * j22 + j12 * g2) / det
+                dv = (j11 * g2 - j21 * g1) / det
+                r = r - dr
+                v = v - dv
+                # converged when the step, measured in volts (j21*dr moves u, j22*dv moves the
+                # law's right-hand side), is at 1e-13 of the input: quadratic convergence puts
+                # the remaining error at the rounding level; the polish below does the rest
+                active = np.abs(j21 * dr) + np.abs(j22 * dv) > tol
                 if not active.any():
                     break
+            u = (np.abs(r) ** p * np.sign(r) - a1) / b1
             failed = active | ~np.isfinite(u)
             self._v = np.where(failed, self._v, v)
             # polish, as in the scalar controller: steps that do not reduce |F| are refused
             f, df = self._residual(u, a1, b1, a2, b2, z)
-            live = ~failed
-            for _ in range(4):
-                live &= (f != 0.0) & np.isfinite(df)
-                if not live.any():
-                    break
+            for _ in range(2):
                 un = u - f / df
                 fn, dfn = self._residual(un, a1, b1, a2, b2, z)
-                live &= np.abs(fn) < np.abs(f)
-                finished = np.abs(un - u) <= 2.0 * np.spacing(np.abs(u))
-                u, f, df = np.where(live, un, u), np.where(live, fn, f), np.where(live, dfn, df)
-                live &= ~finished
+                better = np.abs(fn) < np.abs(f)
+                if not better.any():
+                    break
+                u, f, df = np.where(better, un, u), np.where(better, fn, f), np.where(better, dfn, df)
         for i in np.flatnonzero(failed):  # rare: the scalar bracketed solver never fails
             u[i] = c._bracketed(a1[i], b1[i], a2[i], b2[i], z[i], float(guess[i]))
         return np.clip(u, c.u_min, c.u_max)
