@@ -84,19 +84,36 @@ def rhs(x1, x2, u, p: PlantParams):
 
 
 def rk4_step(x1, x2, u, h: float, p: PlantParams):
-    """One classical Runge-Kutta step of (10) with u held constant (zero-order hold)."""
+    """One classical Runge-Kutta step of (10) with u held constant (zero-order hold).
+
+    Written out with the constants folded (u/(m*a), the gap's sign) because the batch
+    simulator calls it on arrays, where each arithmetic operation is a numpy call.
+    """
     mu, g0 = p.mu, p.g0_mps2
-    k1x, k1v = x2, -mu * x2 - g0 + input_gain_at(x1, p) * u
-    x1b, x2b = x1 + 0.5 * h * k1x, x2 + 0.5 * h * k1v
-    k2x, k2v = x2b, -mu * x2b - g0 + input_gain_at(x1b, p) * u
-    x1c, x2c = x1 + 0.5 * h * k2x, x2 + 0.5 * h * k2v
-    k3x, k3v = x2c, -mu * x2c - g0 + input_gain_at(x1c, p) * u
-    x1d, x2d = x1 + h * k3x, x2 + h * k3v
-    k4x, k4v = x2d, -mu * x2d - g0 + input_gain_at(x1d, p) * u
+    cu = u / (p.m_kg * p.a)
+    g = p.gap0_m
+    sg = 1.0 if p.gap_sign == "paper" else -1.0  # d = g + sg*x1
+    hh = 0.5 * h
+
+    d = g + sg * x1
+    d2 = d * d
+    k1v = cu / (d2 * d2) - g0 - mu * x2
+    x1b, x2b = x1 + hh * x2, x2 + hh * k1v
+    d = g + sg * x1b
+    d2 = d * d
+    k2v = cu / (d2 * d2) - g0 - mu * x2b
+    x1c, x2c = x1 + hh * x2b, x2 + hh * k2v
+    d = g + sg * x1c
+    d2 = d * d
+    k3v = cu / (d2 * d2) - g0 - mu * x2c
+    x1d, x2d = x1 + h * x2c, x2 + h * k3v
+    d = g + sg * x1d
+    d2 = d * d
+    k4v = cu / (d2 * d2) - g0 - mu * x2d
     s = h / 6.0
     return (
-        x1 + s * (k1x + 2.0 * k2x + 2.0 * k3x + k4x),
-        x2 + s * (k1v + 2.0 * k2v + 2.0 * k3v + k4v),
+        x1 + s * ((x2 + x2d) + 2.0 * (x2b + x2c)),
+        x2 + s * ((k1v + k4v) + 2.0 * (k2v + k3v)),
     )
 
 

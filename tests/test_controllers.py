@@ -189,8 +189,9 @@ def test_batch_law_equals_scalar_law(plant_cfg, controllers, name, disc):
     for _ in range(20):
         ub = batch.update(x1, x2)
         us = np.array([c.update(a, b) for c, a, b in zip(scalars, x1, x2, strict=True)])
-        # both solvers stop within a few ulps of the root, by different tests (math.ulp and
-        # np.spacing); [w]^(1/3) in z' turns an ulp in u into ~1e-12 relative in z
+        # both solvers stop within a few ulps of the root, by different tests (the batch runs
+        # every run until all are done, and polishes once); z' = T*[w]^(1/3) with w ~ 0 turns
+        # ulps of u into up to ~1e-9 relative in z (1.1e-9 measured), so z gets 1e-8
         np.testing.assert_allclose(ub, us, rtol=1e-10, atol=1e-15)
-        np.testing.assert_allclose(batch.z, [c.z for c in scalars], rtol=1e-9, atol=1e-18)
+        np.testing.assert_allclose(batch.z, [c.z for c in scalars], rtol=1e-8, atol=1e-18)
         x1, x2 = advance(x1, x2, ub, 1e-3, P)

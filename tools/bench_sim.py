@@ -33,7 +33,8 @@ from maglev_hil.plant import rhs
 from maglev_hil.sensor import SimulatedSensor
 from maglev_hil.sim import RunSpec, simulate, simulate_batch
 
-TOLERANCES = [(1e-6, 1e-9), (1e-8, 1e-11), (1e-10, 1e-13), (1e-12, 1e-15)]
+TOLERANCES = [(1e-3, 1e-6), (1e-4, 1e-7), (1e-5, 1e-8), (1e-6, 1e-9), (1e-8, 1e-11),
+              (1e-10, 1e-13), (1e-12, 1e-15)]
 
 
 def reference_run(pc, cc, spec: RunSpec, rtol: float, atol: float) -> np.ndarray:
@@ -53,8 +54,14 @@ def reference_run(pc, cc, spec: RunSpec, rtol: float, atol: float) -> np.ndarray
         if spec.feedback == "true":
             xh, vh = float(x[0]), float(x[1])
         u = ctrl.update(xh, vh)
-        sol = solve_ivp(lambda _t, s, u=u: rhs(s[0], s[1], u, p), (0.0, period), x,
-                        method="RK45", rtol=rtol, atol=atol)
+        sol = solve_ivp(
+            lambda _t, s, u=u: rhs(s[0], s[1], u, p),
+            (0.0, period),
+            x,
+            method="RK45",
+            rtol=rtol,
+            atol=atol,
+        )
         x = sol.y[:, -1]
     return x1s
 
@@ -68,14 +75,20 @@ def timed(fn):
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--runs", type=int, default=100, help="batch size (default 100)")
-    ap.add_argument("--ref-runs", type=int, default=2,
-                    help="reference runs timed for the per-run-second figure (default 2)")
+    ap.add_argument(
+        "--ref-runs",
+        type=int,
+        default=2,
+        help="reference runs timed for the per-run-second figure (default 2)",
+    )
     ap.add_argument("--duration", type=float, default=10.0, help="seconds per run (default 10)")
     ap.add_argument("--controllers", default="ft_ppi_experiment,ppi")
     args = ap.parse_args()
     pc = load_plant(DEFAULT_PLANT)
-    print(f"machine: {platform.processor() or platform.machine()}, {platform.python_version()}, "
-          f"numpy {np.__version__}")
+    print(
+        f"machine: {platform.processor() or platform.machine()}, {platform.python_version()}, "
+        f"numpy {np.__version__}"
+    )
     spec = RunSpec(duration_s=args.duration, seed=0)
     for name in args.controllers.split(","):
         cc = load_controller(CONFIG_DIR / "controllers" / f"{name}.yaml")
@@ -91,26 +104,37 @@ def main() -> None:
                 break
         else:
             ref_err = err
-        print(f"\n[{name}] trajectory error over 1 s vs 64-substep RK4: ours {ours_err:.2e} m, "
-              f"solve_ivp(RK45, rtol={rtol:g}, atol={atol:g}) {ref_err:.2e} m")
+        print(
+            f"\n[{name}] trajectory error over 1 s vs 64-substep RK4: ours {ours_err:.2e} m, "
+            f"solve_ivp(RK45, rtol={rtol:g}, atol={atol:g}) {ref_err:.2e} m"
+        )
 
         rec, t_ours = timed(lambda cc=cc: simulate(pc, cc, spec))
         _, t_ref = timed(lambda cc=cc, r=rtol, a=atol: reference_run(pc, cc, spec, r, a))
-        print(f"  single {args.duration:g} s run at 1 kHz: ours {t_ours:.3f} s, "
-              f"reference {t_ref:.3f} s, ratio {t_ref / t_ours:.1f}x")
+        print(
+            f"  single {args.duration:g} s run at 1 kHz: ours {t_ours:.3f} s, "
+            f"reference {t_ref:.3f} s, ratio {t_ref / t_ours:.1f}x"
+        )
 
         seeds = list(range(args.runs))
-        batch, t_batch = timed(lambda cc=cc: simulate_batch(pc, cc, seeds, spec))
+        batch, t_batch = timed(lambda cc=cc, seeds=seeds: simulate_batch(pc, cc, seeds, spec))
         diverged = int(np.isfinite(batch.diverged_at_s).sum())
         ref_times = [t_ref]
         for s in range(1, args.ref_runs):
-            ref_times.append(timed(lambda cc=cc, s=s, r=rtol, a=atol: reference_run(
-                pc, cc, dataclasses.replace(spec, seed=s), r, a))[1])
+            ref_times.append(
+                timed(
+                    lambda cc=cc, s=s, r=rtol, a=atol: reference_run(
+                        pc, cc, dataclasses.replace(spec, seed=s), r, a
+                    )
+                )[1]
+            )
         ref_per = float(np.mean(ref_times)) / args.duration
         ours_per = t_batch / (args.runs * args.duration)
-        print(f"  batch of {args.runs} seeded runs ({diverged} diverged): ours {t_batch:.2f} s = "
-              f"{ours_per * 1e3:.3f} ms per run-second; reference {ref_per * 1e3:.1f} ms per "
-              f"run-second (mean of {len(ref_times)} runs); ratio {ref_per / ours_per:.0f}x")
+        print(
+            f"  batch of {args.runs} seeded runs ({diverged} diverged): ours {t_batch:.2f} s = "
+            f"{ours_per * 1e3:.3f} ms per run-second; reference {ref_per * 1e3:.1f} ms per "
+            f"run-second (mean of {len(ref_times)} runs); ratio {ref_per / ours_per:.0f}x"
+        )
         assert not rec.diverged
 
 

@@ -46,6 +46,8 @@ Discretization = Literal["explicit", "implicit"]
 #: Newton steps in (r, v) before the bracketed solver takes over (quadratic convergence
 #: needs 3..6 from the previous sample's input).
 NEWTON_ITERATIONS = 30
+#: Newton steps for the starting point (the input that zeroes the predicted u0).
+CUSP_ITERATIONS = 8
 
 #: Upper bound on the bracketed solver's iterations: bisection alone halves a bracket of width
 #: 1e3 V to an ulp of 1e-3 V in about 70 steps, so 100 always reaches machine precision.
@@ -120,6 +122,12 @@ def _linear_root(g: Gains, t: float, a1, b1, a2, b2, z):
     return -(kk * c0 + g.k3 * z) / (1.0 + kk * s)
 
 
+def _u_resolution(a1: float, b1: float, u: float) -> float:
+    """How finely u = ([r]^(1/alpha) - a1)/b1 can be recovered: a few ulps of u, plus the
+    digits lost when the predicted position a1 + b1*u nearly cancels a1 (up to ~1e3 ulps)."""
+    return 4.0 * math.ulp(u) + 8.0 * math.ulp(abs(a1) + abs(b1 * u)) / b1
+
+
 class PPIController:
     """Discrete P-PI / finite-time P-PI on plain floats, for the real-time loop.
 
@@ -157,7 +165,6 @@ class PPIController:
         self._pred = Predictor.for_period(period_s, plant.mu)
         self.z = 0.0
         self.u = 0.0
-        self._v = 0.0
         self.saturated = False
         self.iterations = 0
         self._started = False
@@ -166,7 +173,6 @@ class PPIController:
         """Forget the integrator; the next update starts a new run."""
         self.z = 0.0
         self.u = 0.0
-        self._v = 0.0
         self.saturated = False
         self._started = False
 
@@ -237,40 +243,72 @@ class PPIController:
             G1 = a2 + beta*([r]^(1/alpha) - a1) + k1*r - [v]^(1/e2)      (w's definition)
             G2 = ([r]^(1/alpha) - a1)/b1 + k2*[v]^(e1/e2) + k3*(T*v + z) (the law, F = 0)
         every power is >= 1, so both are C^1, and the Jacobian's determinant is at least
-        k1*k3*T > 0 everywhere: Newton converges quadratically from the previous input.
+        k1*k3*T > 0 everywhere.
+
+        The start matters more than the method: near the set point the root sits next to the
+        cusp w = 0, and sensor noise moves it across from one sample to the next, so the
+        previous solution is a poor start (7 steps under noise). `_cusp_start` starts from
+        the input that zeroes the predicted u0, where v is then found from the law alone:
+        1-3 Newton steps remain (measured on the paper's gain sets, with and without noise).
         """
         g, t = self.gains, self.period_s
         ea, e1, e2 = g.exponents
         p, q, s = 1.0 / ea, 1.0 / e2, e1 / e2
         beta = b2 / b1
         k1, k2, k3t = g.k1, g.k2, g.k3 * t
-        r = spow(a1 + b1 * guess, ea)
-        v = self._v  # the previous sample's predicted [u0]^e2: close to this one's
-        u_old = guess
-        du_old = math.inf
+        r, v, u_old = self._cusp_start(a1, b1, a2, b2, z, guess)
+        tol = _u_resolution(a1, b1, u_old)
         for i in range(1, NEWTON_ITERATIONS + 1):
             ar, av = abs(r), abs(v)
-            y = math.copysign(ar**p, r)
-            g1 = a2 + beta * (y - a1) + k1 * r - math.copysign(av**q, v)
-            g2 = (y - a1) / b1 + k2 * math.copysign(av**s, v) + k3t * v + g.k3 * z
-            dy = p * ar ** (p - 1.0)
-            j11, j12 = beta * dy + k1, -q * av ** (q - 1.0)
-            j21, j22 = dy / b1, k2 * s * av ** (s - 1.0) + k3t
-            det = j11 * j22 - j12 * j21
-            r -= (g1 * j22 - j12 * g2) / det
+            ar_p1, av_q1, av_s1 = ar ** (p - 1.0), av ** (q - 1.0), av ** (s - 1.0)
+            ym = ar_p1 * r - a1  # [r]^p - a1 = b1*u
+            g1 = a2 + beta * ym + k1 * r - av_q1 * v
+            g2 = ym / b1 + k2 * av_s1 * v + k3t * v + g.k3 * z
+            dy = p * ar_p1
+            j11, j12 = beta * dy + k1, q * av_q1  # j12 with its sign flipped
+            j21, j22 = dy / b1, k2 * s * av_s1 + k3t
+            det = j11 * j22 + j12 * j21
+            r -= (g1 * j22 + j12 * g2) / det
             v -= (j11 * g2 - j21 * g1) / det
             u = (math.copysign(abs(r) ** p, r) - a1) / b1
-            du = abs(u - u_old)
-            # done when u moves by a few ulps, or stops shrinking once it is tiny (the
-            # rounding floor of the residuals)
-            if du <= 4.0 * math.ulp(u) or (du >= du_old and du <= 1e-12 * abs(u)):
+            if abs(u - u_old) <= tol:
                 self.iterations = i
-                self._v = v
                 return u
             if not math.isfinite(u):
                 return None
-            u_old, du_old = u, du
+            u_old = u
         return None
+
+    def _cusp_start(self, a1, b1, a2, b2, z, guess: float) -> tuple[float, float, float]:
+        """(r, v, u) at the input u_c where the predicted u0 is zero, v then from the law.
+
+        w(u) = a2 + b2*u + k1*[a1 + b1*u]^alpha = 0 is smooth and monotone in r (Newton,
+        monotone after one step); at u_c the law reads k2*[v]^s + k3*T*v = -(u_c + k3*z),
+        solved for v exactly (s = 2, alpha = 3/4) or by Newton on its convex halves.
+        """
+        g, t = self.gains, self.period_s
+        ea, e1, e2 = g.exponents
+        p, s = 1.0 / ea, e1 / e2
+        beta = b2 / b1
+        k1, k2, k3t = g.k1, g.k2, g.k3 * t
+        r = spow(a1 + b1 * guess, ea)
+        for _ in range(CUSP_ITERATIONS):
+            ar = abs(r)
+            ar_p1 = ar ** (p - 1.0)
+            dr = (a2 + beta * (ar_p1 * r - a1) + k1 * r) / (beta * p * ar_p1 + k1)
+            r -= dr
+            if abs(dr) <= 1e-6 * abs(r):
+                break
+        uc = (math.copysign(abs(r) ** p, r) - a1) / b1
+        c = -(uc + g.k3 * z)
+        ac = abs(c)
+        if s == 2.0:
+            v = (math.sqrt(k3t * k3t + 4.0 * k2 * ac) - k3t) / (2.0 * k2)
+        else:  # from below (a lower bound of the root), Newton on the convex h(v)
+            v = min(ac / k3t, (ac / k2) ** (1.0 / s))
+            for _ in range(3):
+                v -= (k2 * v**s + k3t * v - ac) / (k2 * s * v ** (s - 1.0) + k3t)
+        return r, math.copysign(v, c), uc
 
     def _bracketed(self, a1, b1, a2, b2, z, guess: float) -> float:
         """Safeguarded Newton on u inside [u_min, u_max]: slow near the cusps, never fails."""
@@ -354,9 +392,6 @@ class PPIController:
         self._started = True
         us = hold_input(self.plant)
         self.u = us
-        g = self.gains
-        ea, e1, e2 = g.exponents
-        self._v = spow(a2 + b2 * us + g.k1 * spow(a1 + b1 * us, ea), e2)
         if self.bumpless:
             g = self.gains
             ea, e1, e2 = g.exponents
@@ -376,7 +411,6 @@ class BatchPPI:
         self.n = n
         self.z = np.zeros(n)
         self.u = np.full(n, hold_input(ctrl.plant))
-        self._v = np.zeros(n)
         self.saturated = np.zeros(n, dtype=bool)
         self._started = False
 
@@ -394,7 +428,7 @@ class BatchPPI:
         return f, df
 
     def _solve(self, a1, b1, a2, b2, z, guess):
-        """`PPIController._solve` with masks: Newton in (r, v), then Newton polish in u."""
+        """`PPIController._solve` with masks: cusp start, Newton in (r, v), polish in u."""
         c = self.c
         if c.gains.alpha == 1.0:
             return _linear_root(c.gains, c.period_s, a1, b1, a2, b2, z)
@@ -403,15 +437,31 @@ class BatchPPI:
         p, q, s = 1.0 / ea, 1.0 / e2, e1 / e2
         beta = b2 / b1
         k1, k2, k3t = g.k1, g.k2, g.k3 * t
-        r = spow_array(a1 + b1 * guess, ea)
-        v = self._v.copy()
         k3z, k2s = g.k3 * z, k2 * s
-        tol = 1e-13 * (np.abs(guess) + 1e-3)
-        # Every run takes the same Newton steps until all are done (a converged run only moves
-        # by rounding): numpy's per-call cost, not the runs, sets the price of an iteration,
-        # so the step is written with as few array operations as it takes ([r]^p = |r|^(p-1) r).
-        active = np.ones(self.n, dtype=bool)
+        # Every run takes the same steps until all are done (a converged run only moves by
+        # rounding): numpy's per-call cost, not the runs, sets the price of a step, so each
+        # is written with as few array operations as it takes ([r]^p = |r|^(p-1)*r).
         with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            # the start, as PPIController._cusp_start
+            r = spow_array(a1 + b1 * guess, ea)
+            for _ in range(CUSP_ITERATIONS):
+                ar_p1 = np.abs(r) ** (p - 1.0)
+                dr = (a2 + beta * (ar_p1 * r - a1) + k1 * r) / (beta * p * ar_p1 + k1)
+                r = r - dr
+                if np.all(np.abs(dr) <= 1e-6 * np.abs(r)):
+                    break
+            u = (np.abs(r) ** p * np.sign(r) - a1) / b1
+            cc = -(u + k3z)
+            ac = np.abs(cc)
+            if s == 2.0:
+                v = (np.sqrt(k3t * k3t + 4.0 * k2 * ac) - k3t) / (2.0 * k2)
+            else:
+                v = np.minimum(ac / k3t, (ac / k2) ** (1.0 / s))
+                for _ in range(3):
+                    v = v - (k2 * v**s + k3t * v - ac) / (k2 * s * v ** (s - 1.0) + k3t)
+            v = v * np.sign(cc)
+            tol = 4.0 * np.spacing(np.abs(u)) + 8.0 * np.spacing(np.abs(a1) + np.abs(b1 * u)) / b1
+            active = np.ones(self.n, dtype=bool)
             for _ in range(NEWTON_ITERATIONS):
                 ar, av = np.abs(r), np.abs(v)
                 ar_p1, av_q1, av_s1 = ar ** (p - 1.0), av ** (q - 1.0), av ** (s - 1.0)
@@ -423,27 +473,20 @@ class BatchPPI:
                 j21, j22 = dy / b1, k2s * av_s1 + k3t
                 det = j11 * j22 + j12 * j21
                 dr = (g1 * j22 + j12 * g2) / det
-                dv = (j11 * g2 - j21 * g1) / det
                 r = r - dr
-                v = v - dv
-                # converged when the step, measured in volts (j21*dr moves u, j22*dv moves the
-                # law's right-hand side), is at 1e-13 of the input: quadratic convergence puts
-                # the remaining error at the rounding level; the polish below does the rest
-                active = np.abs(j21 * dr) + np.abs(j22 * dv) > tol
+                v = v - (j11 * g2 - j21 * g1) / det
+                # j21*dr is the step's move of u, to first order
+                active = np.abs(j21 * dr) > tol
                 if not active.any():
                     break
             u = (np.abs(r) ** p * np.sign(r) - a1) / b1
             failed = active | ~np.isfinite(u)
-            self._v = np.where(failed, self._v, v)
-            # polish, as in the scalar controller: steps that do not reduce |F| are refused
+            # polish, as in the scalar controller (a step that does not reduce |F| is refused);
+            # one step is enough: Newton from ~1e-13 relative error lands at rounding level
             f, df = self._residual(u, a1, b1, a2, b2, z)
-            for _ in range(2):
-                un = u - f / df
-                fn, dfn = self._residual(un, a1, b1, a2, b2, z)
-                better = np.abs(fn) < np.abs(f)
-                if not better.any():
-                    break
-                u, f, df = np.where(better, un, u), np.where(better, fn, f), np.where(better, dfn, df)
+            un = u - f / df
+            better = np.abs(self._residual(un, a1, b1, a2, b2, z)[0]) < np.abs(f)
+            u = np.where(better, un, u)
         for i in np.flatnonzero(failed):  # rare: the scalar bracketed solver never fails
             u[i] = c._bracketed(a1[i], b1[i], a2[i], b2[i], z[i], float(guess[i]))
         return np.clip(u, c.u_min, c.u_max)
