@@ -46,8 +46,9 @@ Discretization = Literal["explicit", "implicit"]
 #: Newton steps in (r, v) before the bracketed solver takes over (quadratic convergence
 #: needs 3..6 from the previous sample's input).
 NEWTON_ITERATIONS = 30
-#: Newton steps for the starting point (the input that zeroes the predicted u0).
-CUSP_ITERATIONS = 8
+#: Newton steps for the starting point (the input that zeroes the predicted u0): a start
+#: needs no more; 3 leave 1-3 steps for the solve (measured, with and without noise).
+CUSP_ITERATIONS = 3
 
 #: Upper bound on the bracketed solver's iterations: bisection alone halves a bracket of width
 #: 1e3 V to an ulp of 1e-3 V in about 70 steps, so 100 always reaches machine precision.
@@ -297,8 +298,6 @@ class PPIController:
             ar_p1 = ar ** (p - 1.0)
             dr = (a2 + beta * (ar_p1 * r - a1) + k1 * r) / (beta * p * ar_p1 + k1)
             r -= dr
-            if abs(dr) <= 1e-6 * abs(r):
-                break
         uc = (math.copysign(abs(r) ** p, r) - a1) / b1
         c = -(uc + g.k3 * z)
         ac = abs(c)
@@ -414,13 +413,15 @@ class BatchPPI:
         self.saturated = np.zeros(n, dtype=bool)
         self._started = False
 
-    def _residual(self, u, a1, b1, a2, b2, z):
+    def _residual(self, u, a1, b1, a2, b2, z, slope: bool = True):
         g = self.c.gains
         ea, e1, e2 = g.exponents
         t = self.c.period_s
         x1n = a1 + b1 * u
         w = a2 + b2 * u + g.k1 * spow_array(x1n, ea)
         f = u + g.k2 * spow_array(w, e1) + g.k3 * (z + t * spow_array(w, e2))
+        if not slope:
+            return f, None
         aw, ax = np.abs(w), np.abs(x1n)
         with np.errstate(divide="ignore", invalid="ignore"):
             dw = b2 + g.k1 * ea * ax ** (ea - 1.0) * b1
@@ -448,8 +449,6 @@ class BatchPPI:
                 ar_p1 = np.abs(r) ** (p - 1.0)
                 dr = (a2 + beta * (ar_p1 * r - a1) + k1 * r) / (beta * p * ar_p1 + k1)
                 r = r - dr
-                if np.all(np.abs(dr) <= 1e-6 * np.abs(r)):
-                    break
             u = (np.abs(r) ** p * np.sign(r) - a1) / b1
             cc = -(u + k3z)
             ac = np.abs(cc)
@@ -485,11 +484,12 @@ class BatchPPI:
             # one step is enough: Newton from ~1e-13 relative error lands at rounding level
             f, df = self._residual(u, a1, b1, a2, b2, z)
             un = u - f / df
-            better = np.abs(self._residual(un, a1, b1, a2, b2, z)[0]) < np.abs(f)
+            better = np.abs(self._residual(un, a1, b1, a2, b2, z, slope=False)[0]) < np.abs(f)
             u = np.where(better, un, u)
-        for i in np.flatnonzero(failed):  # rare: the scalar bracketed solver never fails
-            u[i] = c._bracketed(a1[i], b1[i], a2[i], b2[i], z[i], float(guess[i]))
-        return np.clip(u, c.u_min, c.u_max)
+        if failed.any():  # rare: the scalar bracketed solver never fails
+            for i in np.flatnonzero(failed):
+                u[i] = c._bracketed(a1[i], b1[i], a2[i], b2[i], z[i], float(guess[i]))
+        return np.minimum(np.maximum(u, c.u_min), c.u_max)
 
     def update(self, x1: np.ndarray, x2: np.ndarray) -> np.ndarray:
         c, g = self.c, self.c.gains
