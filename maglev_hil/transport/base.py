@@ -34,14 +34,17 @@ class TransportClosedError(TransportError):
 # -- status bits, mirroring firmware_protocol's SensorFrame.status ------------------------------
 STATUS_ARMED = 0x01
 STATUS_FAULTED = 0x02
-STATUS_SENSOR_VALID = 0x04
+STATUS_UPPER_VALID = 0x04  # the sensor the paper's controllers use (x1_m)
+STATUS_LOWER_VALID = 0x08
 
 
 @dataclass(slots=True)
 class SensorFrame:
     """One sensor sample from the rig, already decoded.
 
-    seq: the rig's 16-bit sequence counter; rig_time_us: the rig's timestamp of the sample;
+    seq: the rig's sequence counter, unwrapped by the backend (the wire carries 8 bits, see
+    firmware_protocol/SPEC.md; the link statistics use it modulo 2**16);
+    rig_time_us: the rig's timestamp of the sample;
     x1_m / x1b_m: the two sensor positions (the paper's controllers use x1_m only);
     status: STATUS_* bits; fault_code: the rig's fault code when STATUS_FAULTED is set;
     rx_ns: host monotonic time the frame was received (for the frame-age check).
@@ -65,7 +68,8 @@ class SensorFrame:
 
     @property
     def sensor_valid(self) -> bool:
-        return bool(self.status & STATUS_SENSOR_VALID)
+        """The upper sensor (x1_m, the one the controllers use) is valid."""
+        return bool(self.status & STATUS_UPPER_VALID)
 
 
 @dataclass(frozen=True, slots=True)

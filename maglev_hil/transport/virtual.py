@@ -27,7 +27,7 @@ from maglev_hil.transport.base import (
     PROTOCOL_VERSION,
     STATUS_ARMED,
     STATUS_FAULTED,
-    STATUS_SENSOR_VALID,
+    STATUS_UPPER_VALID,
     CoilCommand,
     RigInfo,
     SensorFrame,
@@ -126,7 +126,7 @@ class VirtualTransport(Transport):
 
     # -- hooks ---------------------------------------------------------------------------------
     def _open(self) -> RigInfo:
-        return RigInfo(PROTOCOL_VERSION, "virtual-plant", STATUS_SENSOR_VALID)
+        return RigInfo(PROTOCOL_VERSION, "virtual-plant", STATUS_UPPER_VALID)
 
     def _arm(self, timeout_s: float) -> None:
         if self._faulted:
@@ -164,7 +164,7 @@ class VirtualTransport(Transport):
                 self._faulted = True
                 self.u = 0.0
         y = self.sensor.measure(self.x1)
-        status = STATUS_SENSOR_VALID
+        status = STATUS_UPPER_VALID
         if inj:
             if inj.get("silence", 1 << 62) <= k:
                 return None
