@@ -1,9 +1,10 @@
 """Non-blocking hand-off of cycle records to a background writer.
 
-The loop `push`es one row per cycle into a preallocated ring buffer (a float64 array written
-by index: no allocation, no lock, no I/O). A daemon thread drains the rows written since its
-last pass every `drain_interval_s` and hands each block to the sinks. If the writer ever fell
-a whole ring behind, rows are dropped and counted rather than the loop ever waiting.
+The loop `push`es one row per cycle into a preallocated ring (a list of row-tuple references
+written by index: no allocation beyond the tuple the loop built, no lock, no I/O). A daemon
+thread drains the rows written since its last pass every `drain_interval_s`, turns them into
+a float64 block and hands it to the sinks. If the writer ever fell a whole ring behind, rows
+are dropped and counted rather than the loop ever waiting.
 
 Sinks implement `Sink` (`write(block)`, `close(extra)`): `MemorySink` keeps the run for the
 end-of-run metrics, `NpzSink` and `CsvSink` write a file. A Rerun telemetry sink plugs in the
@@ -129,7 +130,10 @@ class Recorder:
             raise ValueError("ring_rows must be a power of two")
         self.columns = tuple(columns)
         self.sinks = list(sinks)
-        self.buf = np.zeros((ring_rows, len(self.columns)))
+        # A ring of references to the loop's row tuples: storing one is a pointer write
+        # (~0.1 us), where converting it into a numpy row costs ~1.5 us warm and ~6 us in a
+        # real-time cycle (measured); the writer thread does the conversion instead.
+        self.ring: list[tuple[float, ...] | None] = [None] * ring_rows
         self._mask = ring_rows - 1
         self.head = 0  # rows pushed (loop thread only)
         self.tail = 0  # rows drained (writer thread only)
@@ -141,13 +145,19 @@ class Recorder:
         self._thread = threading.Thread(target=self._run, name="maglev-recorder", daemon=True)
         self._thread.start()
 
+    @property
+    def thread_ids(self) -> tuple[int, ...]:
+        """The writer thread's kernel id (for moving it off the loop's CPU)."""
+        tid = self._thread.native_id
+        return () if tid is None else (tid,)
+
     def push(self, row: tuple[float, ...]) -> bool:
         """Hand over one row without blocking; False (counted) if the ring is full."""
         head = self.head
         if head - self.tail > self._mask:
             self.dropped += 1
             return False
-        self.buf[head & self._mask] = row
+        self.ring[head & self._mask] = row
         self.head = head + 1
         return True
 
@@ -157,7 +167,8 @@ class Recorder:
             return
         i, j = tail & self._mask, head & self._mask
         # i == j here means a full ring: the block wraps all the way round
-        block = self.buf[i:j].copy() if i < j else np.concatenate((self.buf[i:], self.buf[:j]))
+        rows = self.ring[i:j] if i < j else self.ring[i:] + self.ring[:j]
+        block = np.array(rows, dtype=float).reshape(len(rows), len(self.columns))
         self.tail = head
         for sink in self.sinks:
             sink.write(block)

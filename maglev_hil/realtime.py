@@ -66,9 +66,12 @@ class RealtimeSession:
 
 
 def setup_realtime(priority: int = 80, cpu: int | None = None,
-                   report: Callable[[str], None] | None = None) -> RealtimeSession:
+                   report: Callable[[str], None] | None = None,
+                   helper_tids: tuple[int, ...] = ()) -> RealtimeSession:
     """Apply every real-time step that is permitted; `report` gets one line per step
-    (default: stderr)."""
+    (default: stderr). `helper_tids` (the recorder's writer thread) are moved off the loop's
+    CPU, so they neither steal it nor evict its caches while the loop sleeps: measured on
+    this 2-core VM, a cycle run right after a sleep costs several times one run warm."""
     if report is None:
         def report(line: str) -> None:
             print(line, file=sys.stderr, flush=True)
@@ -97,6 +100,13 @@ def setup_realtime(priority: int = 80, cpu: int | None = None,
         os.sched_setaffinity(0, {target})
         s._undo.append(lambda: os.sched_setaffinity(0, old_cpus))
         step("affinity", True, f"CPU {target}")
+        others = set(old_cpus) - {target}
+        if helper_tids and others:
+            for tid in helper_tids:
+                os.sched_setaffinity(tid, others)
+                s._undo.append(lambda tid=tid: os.sched_setaffinity(tid, old_cpus))
+            step("helper threads", True, f"{len(helper_tids)} moved to CPU "
+                 f"{','.join(map(str, sorted(others)))}")
     except (AttributeError, OSError, ValueError) as exc:
         step("affinity", False, str(exc))
     libc = _libc()

@@ -278,7 +278,7 @@ def run_main(args: argparse.Namespace) -> int:
     old_switch = sys.getswitchinterval()
     try:
         if args.rt and not args.free_run:
-            rt = setup_realtime(args.rt_priority, args.cpu)
+            rt = setup_realtime(args.rt_priority, args.cpu, helper_tids=recorder.thread_ids)
         # a thread that wants the GIL waits at most this long for the loop to let it go,
         # and the loop as long for the writer
         sys.setswitchinterval(1e-4)

@@ -50,6 +50,9 @@ NEWTON_ITERATIONS = 30
 #: needs no more; 3 leave 1-3 steps for the solve (measured, with and without noise).
 CUSP_ITERATIONS = 3
 
+#: Polish u by Newton on F only where recovering it from r loses more than this many ulps.
+POLISH_ABOVE_ULPS = 32
+
 #: Upper bound on the bracketed solver's iterations: bisection alone halves a bracket of width
 #: 1e3 V to an ulp of 1e-3 V in about 70 steps, so 100 always reaches machine precision.
 MAX_ITERATIONS = 100
@@ -164,6 +167,12 @@ class PPIController:
                              f"[{self.u_min}, {self.u_max}]")
         self.bumpless = bumpless
         self._pred = Predictor.for_period(period_s, plant.mu)
+        self._exp = gains.exponents  # (cached: the real-time cycle reads them every sample)
+        self._lin = gains.alpha == 1.0
+        # the input gain l(x1) = 1/(m*a*d^4), d = gap0 + sign*x1, folded for the cycle
+        self._inv_ma = 1.0 / (plant.m_kg * plant.a)
+        self._gap0 = plant.gap0_m
+        self._gap_sign = 1.0 if plant.gap_sign == "paper" else -1.0
         self.z = 0.0
         self.u = 0.0
         self.saturated = False
@@ -180,9 +189,10 @@ class PPIController:
     # -- the implicit law ----------------------------------------------------------------
     def _coefficients(self, x1: float, x2: float) -> tuple[float, float, float, float]:
         """A1, B1, A2, B2 of the prediction x_{k+1} = A + B*u."""
-        pr, p = self._pred, self.plant
-        lk = input_gain_at(x1, p)
-        g0 = p.g0_mps2
+        pr, g0 = self._pred, self.plant.g0_mps2
+        d = self._gap0 + self._gap_sign * x1
+        d *= d
+        lk = self._inv_ma / (d * d)  # input_gain_at(x1), inlined
         return (
             x1 + pr.phi * x2 - g0 * pr.psi,
             lk * pr.psi,
@@ -193,7 +203,7 @@ class PPIController:
     def _residual(self, u, a1, b1, a2, b2, z):
         """F(u) and F'(u) of the implicit law (F' is inf where a fractional power is at 0)."""
         g = self.gains
-        ea, e1, e2 = g.exponents
+        ea, e1, e2 = self._exp
         t = self.period_s
         x1n = a1 + b1 * u
         w = a2 + b2 * u + g.k1 * spow(x1n, ea)
@@ -206,13 +216,15 @@ class PPIController:
 
     def _solve(self, a1, b1, a2, b2, z, guess: float) -> float:
         """The root of the monotone residual, clamped to [u_min, u_max]."""
-        if self.gains.alpha == 1.0:  # the linear law: F is affine in u, solve it exactly
+        if self._lin:  # the linear law: F is affine in u, solve it exactly
             self.iterations = 0
             return _linear_root(self.gains, self.period_s, a1, b1, a2, b2, z)
         u = self._newton2(a1, b1, a2, b2, z, guess)
         if u is None:
             return self._bracketed(a1, b1, a2, b2, z, guess)
-        return min(max(self._polish(u, a1, b1, a2, b2, z), self.u_min), self.u_max)
+        if _u_resolution(a1, b1, u) > POLISH_ABOVE_ULPS * math.ulp(u):
+            u = self._polish(u, a1, b1, a2, b2, z)  # ~2 % of samples (measured)
+        return min(max(u, self.u_min), self.u_max)
 
     def _polish(self, u: float, a1, b1, a2, b2, z) -> float:
         """A few Newton steps on F(u) itself, from the (r, v) solution.
@@ -253,7 +265,7 @@ class PPIController:
         1-3 Newton steps remain (measured on the paper's gain sets, with and without noise).
         """
         g, t = self.gains, self.period_s
-        ea, e1, e2 = g.exponents
+        ea, e1, e2 = self._exp
         p, q, s = 1.0 / ea, 1.0 / e2, e1 / e2
         beta = b2 / b1
         k1, k2, k3t = g.k1, g.k2, g.k3 * t
@@ -288,7 +300,7 @@ class PPIController:
         solved for v exactly (s = 2, alpha = 3/4) or by Newton on its convex halves.
         """
         g, t = self.gains, self.period_s
-        ea, e1, e2 = g.exponents
+        ea, e1, e2 = self._exp
         p, s = 1.0 / ea, e1 / e2
         beta = b2 / b1
         k1, k2, k3t = g.k1, g.k2, g.k3 * t
@@ -353,7 +365,7 @@ class PPIController:
             self.u = math.nan
             return self.u
         g = self.gains
-        ea, e1, e2 = g.exponents
+        ea, e1, e2 = self._exp
         t = self.period_s
         if self.discretization == "explicit":
             if not self._started:
@@ -366,8 +378,10 @@ class PPIController:
             if not self._started:
                 self._start_implicit(a1, b1, a2, b2)
             raw = self._solve(a1, b1, a2, b2, self.z, self.u)
-            w = a2 + b2 * raw + g.k1 * spow(a1 + b1 * raw, ea)
-            dz = t * spow(w, e2)
+            if self._lin:
+                dz = t * (a2 + b2 * raw + g.k1 * (a1 + b1 * raw))
+            else:
+                dz = t * spow(a2 + b2 * raw + g.k1 * spow(a1 + b1 * raw, ea), e2)
         u = min(max(raw, self.u_min), self.u_max)
         self.saturated = u != raw or u in (self.u_min, self.u_max)
         # Conditional integration: freeze z where integrating pushes deeper into saturation
@@ -393,7 +407,7 @@ class PPIController:
         self.u = us
         if self.bumpless:
             g = self.gains
-            ea, e1, e2 = g.exponents
+            ea, e1, e2 = self._exp
             w = a2 + b2 * us + g.k1 * spow(a1 + b1 * us, ea)
             self.z = -(us + g.k2 * spow(w, e1)) / g.k3 - self.period_s * spow(w, e2)
 
