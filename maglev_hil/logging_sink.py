@@ -169,6 +169,14 @@ class Recorder:
         # i == j here means a full ring: the block wraps all the way round
         rows = self.ring[i:j] if i < j else self.ring[i:] + self.ring[:j]
         block = np.array(rows, dtype=float).reshape(len(rows), len(self.columns))
+        # let go of the row tuples now, so their floats go back to the interpreter's free
+        # lists for the loop to reuse: a ring that kept 16k rows alive would make the loop
+        # grow the heap (new arenas: page faults under mlockall) for its first 16k cycles
+        if i < j:
+            self.ring[i:j] = [None] * (j - i)
+        else:
+            self.ring[i:] = [None] * (len(self.ring) - i)
+            self.ring[:j] = [None] * j
         self.tail = head
         for sink in self.sinks:
             sink.write(block)

@@ -45,7 +45,7 @@ def ensure_cyclictest() -> str | None:
 
 def run_loop(controller: Path, cycles: int, period_us: int, priority: int,
              cpu: int) -> dict[str, Any]:
-    """The main job for `cycles` periods; its JSON summary plus burst checks from its log."""
+    """The main job for `cycles` periods: its JSON summary and its raw timing arrays."""
     with tempfile.TemporaryDirectory() as tmp:
         log = Path(tmp) / "loop.npz"
         cmd = [sys.executable, "-m", "maglev_hil.run", "--transport", "virtual",
@@ -57,14 +57,13 @@ def run_loop(controller: Path, cycles: int, period_us: int, priority: int,
             raise SystemExit(f"bench: loop run failed ({proc.returncode}): {proc.stderr}")
         out = json.loads(proc.stdout)
         with np.load(log) as d:
-            slots = d["slot"][d["flags"] == 1]
-            wake = d["timing_wake_latency_ns"]
-    out["bench"] = {
-        # a burst would run two cycles in one slot or run a slot before its deadline
-        "slots_strictly_increasing": bool(np.all(np.diff(slots) >= 1)),
-        "late_by_a_period_or_more": int(np.count_nonzero(wake >= period_us * 1000)),
-        "rt_steps": out.get("realtime", []),
-    }
+            out["raw"] = {
+                "slots": d["slot"][d["flags"] == 1],
+                "interval_us": d["timing_interval_ns"][1:] / 1e3,
+                "wake_us": d["timing_wake_latency_ns"] / 1e3,
+                "compute_us": d["timing_compute_ns"] / 1e3,
+                "read_us": d["timing_read_ns"] / 1e3,
+            }
     return out
 
 
@@ -98,10 +97,51 @@ def run_cyclictest(exe: str, loops: int, period_us: int, priority: int,
         return float(i) if i <= hist_max else float("inf")
 
     bins = np.arange(hist_max + 1)
-    return {"samples": n, "p50": pct(50), "p99": pct(99), "p999": pct(99.9),
+    return {"counts": counts, "overflows": overflows,
             "max": float(mx) if mx is not None else float(bins[counts > 0].max()),
-            "overruns": int(counts[period_us + 1:].sum()) + overflows,
             "command": " ".join(cmd)}
+
+
+def cyclictest_summary(parts: list[dict[str, Any]], period_us: int) -> dict[str, Any]:
+    """Percentiles of the summed 1-us histograms of several cyclictest runs."""
+    counts = np.sum([p["counts"] for p in parts], axis=0)
+    overflows = sum(p["overflows"] for p in parts)
+    n = int(counts.sum()) + overflows
+    cum = np.cumsum(counts)
+
+    def pct(q: float) -> float:
+        i = int(np.searchsorted(cum, q / 100.0 * n))
+        return float(i) if i < counts.size else float("inf")
+
+    return {"samples": n, "p50": pct(50), "p99": pct(99), "p999": pct(99.9),
+            "max": max(p["max"] for p in parts),
+            "overruns": int(counts[period_us + 1:].sum()) + overflows,
+            "command": parts[0]["command"]}
+
+
+def loop_summary(parts: list[dict[str, Any]], period_us: int) -> dict[str, Any]:
+    """The timing of several loop runs, from their concatenated raw arrays."""
+    cat = {k: np.concatenate([p["raw"][k] for p in parts]) for k in parts[0]["raw"]
+           if k != "slots"}
+
+    def q(a: np.ndarray, keys=("p50", "p99", "p999", "max")) -> dict[str, float]:
+        v = np.percentile(a, [50, 99, 99.9]).tolist() + [float(a.max())]
+        return dict(zip(("p50", "p99", "p999", "max"), v, strict=True)) if len(keys) == 4 \
+            else {k: dict(zip(("p50", "p99", "p999", "max"), v, strict=True))[k] for k in keys}
+
+    timing = [p["timing"] for p in parts]
+    return {
+        "period_error_us": q(np.abs(cat["interval_us"] - period_us)),
+        "wake_latency_us": q(cat["wake_us"]),
+        "compute_us": q(cat["compute_us"], ("p50", "p99", "max")),
+        "read_us": q(cat["read_us"], ("p50", "p99", "max")),
+        "cycles": sum(t["cycles"] for t in timing),
+        "deadline_misses": sum(t["deadline_misses"] for t in timing),
+        "skipped_cycles": sum(t["skipped_cycles"] for t in timing),
+        "slots_strictly_increasing": all(bool(np.all(np.diff(p["raw"]["slots"]) >= 1))
+                                         for p in parts),
+        "rt_steps": parts[0].get("realtime", []),
+    }
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -112,6 +152,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--cpu", type=int, default=max(os.sched_getaffinity(0)))
     ap.add_argument("--controller", action="append", type=Path, default=None,
                     help="controller YAML (repeatable; default: ppi and ft_ppi_experiment)")
+    ap.add_argument("--rounds", type=int, default=5,
+                    help="slices the cycles are split into, loop and cyclictest taking turns "
+                         "(default 5)")
     ap.add_argument("--json", action="store_true", help="print one JSON object")
     args = ap.parse_args(argv)
     exe = ensure_cyclictest()
@@ -121,35 +164,43 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     controllers = args.controller or [CONTROLLERS / "ppi.yaml",
                                       CONTROLLERS / "ft_ppi_experiment.yaml"]
-    loops = {c.stem: run_loop(c, args.cycles, args.period_us, args.priority, args.cpu)
-             for c in controllers}
-    ct = run_cyclictest(exe, args.cycles, args.period_us, args.priority, args.cpu)
-    report: dict[str, Any] = {"cyclictest_us": ct, "loops": {}}
+    # The machine's own stalls come and go (a shared VM): the loop and cyclictest take turns
+    # in `rounds` slices, so each sees the same weather.
+    per = max(1, args.cycles // args.rounds)
+    loop_parts: dict[str, list[dict[str, Any]]] = {c.stem: [] for c in controllers}
+    ct_parts = []
+    for r in range(args.rounds):
+        print(f"bench: round {r + 1}/{args.rounds}", file=sys.stderr, flush=True)
+        for c in controllers:
+            loop_parts[c.stem].append(run_loop(c, per, args.period_us, args.priority, args.cpu))
+        ct_parts.append(run_cyclictest(exe, per, args.period_us, args.priority, args.cpu))
+    ct = cyclictest_summary(ct_parts, args.period_us)
+    report: dict[str, Any] = {"cyclictest_us": ct, "loops": {}, "rounds": args.rounds,
+                              "cycles_per_round": per}
     ok = True
-    for name, out in loops.items():
-        t = out["timing"]
+    for name, parts in loop_parts.items():
+        t = loop_summary(parts, args.period_us)
         pe, wl, cu = t["period_error_us"], t["wake_latency_us"], t["compute_us"]
         checks = {
             "p99_period_error_le_cyclictest_p99": pe["p99"] <= ct["p99"],
             "compute_p50_le_50us": cu["p50"] <= 50.0,
             "misses_le_cyclictest_overruns": t["deadline_misses"] <= ct["overruns"],
-            "every_miss_skipped_no_burst": out["bench"]["slots_strictly_increasing"]
+            "every_miss_skipped_no_burst": t["slots_strictly_increasing"]
             and (t["deadline_misses"] == 0 or t["skipped_cycles"] >= t["deadline_misses"]),
         }
         ok = ok and all(checks.values())
         report["loops"][name] = {
-            "period_error_us": pe, "wake_latency_us": wl, "compute_us": cu,
-            "read_us": t["read_us"], "cycles": t["cycles"],
-            "deadline_misses": t["deadline_misses"], "skipped_cycles": t["skipped_cycles"],
+            **{k: t[k] for k in ("period_error_us", "wake_latency_us", "compute_us", "read_us",
+                                 "cycles", "deadline_misses", "skipped_cycles", "rt_steps")},
             "ratio_p99_period_error_to_cyclictest": pe["p99"] / ct["p99"] if ct["p99"] else None,
             "ratio_p99_wake_latency_to_cyclictest": wl["p99"] / ct["p99"] if ct["p99"] else None,
-            "checks": checks, "rt_steps": out["bench"]["rt_steps"],
+            "checks": checks,
         }
     if args.json:
-        print(json.dumps(report))
+        print(json.dumps(report, default=float))
         return 0 if ok else 1
     print(f"period {args.period_us} us, SCHED_FIFO {args.priority}, CPU {args.cpu}, "
-          f"{args.cycles} cycles each")
+          f"{per * args.rounds} cycles each, in {args.rounds} interleaved rounds")
     print(f"cyclictest latency [us]   p50 {ct['p50']:.0f}  p99 {ct['p99']:.0f}  "
           f"p99.9 {ct['p999']:.0f}  max {ct['max']:.0f}   overruns (> 1 period) "
           f"{ct['overruns']}")
