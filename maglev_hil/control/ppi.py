@@ -427,23 +427,8 @@ class BatchPPI:
         self.saturated = np.zeros(n, dtype=bool)
         self._started = False
 
-    def _residual(self, u, a1, b1, a2, b2, z, slope: bool = True):
-        g = self.c.gains
-        ea, e1, e2 = g.exponents
-        t = self.c.period_s
-        x1n = a1 + b1 * u
-        w = a2 + b2 * u + g.k1 * spow_array(x1n, ea)
-        f = u + g.k2 * spow_array(w, e1) + g.k3 * (z + t * spow_array(w, e2))
-        if not slope:
-            return f, None
-        aw, ax = np.abs(w), np.abs(x1n)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            dw = b2 + g.k1 * ea * ax ** (ea - 1.0) * b1
-            df = 1.0 + (g.k2 * e1 * aw ** (e1 - 1.0) + g.k3 * t * e2 * aw ** (e2 - 1.0)) * dw
-        return f, df
-
     def _solve(self, a1, b1, a2, b2, z, guess):
-        """`PPIController._solve` with masks: cusp start, Newton in (r, v), polish in u."""
+        """`PPIController._solve` with masks: cusp start, Newton in (r, v)."""
         c = self.c
         if c.gains.alpha == 1.0:
             return _linear_root(c.gains, c.period_s, a1, b1, a2, b2, z)
@@ -494,12 +479,10 @@ class BatchPPI:
                     break
             u = (np.abs(r) ** p * np.sign(r) - a1) / b1
             failed = active | ~np.isfinite(u)
-            # polish, as in the scalar controller (a step that does not reduce |F| is refused);
-            # one step is enough: Newton from ~1e-13 relative error lands at rounding level
-            f, df = self._residual(u, a1, b1, a2, b2, z)
-            un = u - f / df
-            better = np.abs(self._residual(un, a1, b1, a2, b2, z, slope=False)[0]) < np.abs(f)
-            u = np.where(better, un, u)
+            # No polish in u here: the scalar controller polishes the ~2 % of samples where
+            # recovering u from r cancels digits; left alone they are off by <= 2e-13
+            # relative (_u_resolution), far below what a batch of noisy runs can resolve,
+            # and the polish would cost a sixth of the batch's time.
         if failed.any():  # rare: the scalar bracketed solver never fails
             for i in np.flatnonzero(failed):
                 u[i] = c._bracketed(a1[i], b1[i], a2[i], b2[i], z[i], float(guess[i]))
