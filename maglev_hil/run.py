@@ -96,6 +96,11 @@ def add_run_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParse
     g.add_argument("--spin-us", metavar="US", type=float, default=DEFAULT_SPIN_NS / 1e3,
                    help="spin this long before each deadline instead of sleeping "
                         f"(default: {DEFAULT_SPIN_NS / 1e3:g})")
+    g.add_argument("--model-latency", action="store_true",
+                   help="virtual transport: a command changes the coil voltage when it is "
+                        "written, so the host's read and compute time delay it as on a rig "
+                        "(default: from the sample instant of the frame it answers, the "
+                        "simulator's zero-order hold)")
     g.add_argument("--free-run", action="store_true",
                    help="virtual transport only: advance the plant one period per cycle, "
                         "as fast as possible (tests, batch work)")
@@ -228,7 +233,7 @@ def run_main(args: argparse.Namespace) -> int:
             controller = _InjectedController(controller, kind, int(at))
         transport = create_transport(args.transport, TransportOptions(
             period_s=period_s, plant=pc, seed=args.seed, noise_std_m=args.noise_std,
-            free_run=args.free_run, inject=tr_inject))
+            free_run=args.free_run, inject=tr_inject, model_latency=args.model_latency))
     except (UnknownTransportError, ValueError) as exc:
         _err(str(exc))
         return exitcodes.BAD_INPUT

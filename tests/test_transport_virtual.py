@@ -128,3 +128,25 @@ def test_injected_nan_and_rig_fault(plant_cfg):
         assert f2.faulted and f2.fault_code == 0x10
         with pytest.raises(TransportError, match="fault"):
             t.arm()
+
+
+@pytest.mark.parametrize("model_latency", [False, True])
+def test_when_a_command_takes_effect(plant_cfg, model_latency):
+    """Default: from the sample instant of the frame it answers (the simulator's hold);
+    with model_latency: from the moment it is written, so a slow host costs travel."""
+    t = _virtual(plant_cfg, model_latency=model_latency)
+    t.open()
+    t.arm()
+    f0 = t.read(0)
+    time.sleep(0.003)  # a slow host: 3 ms between the sample and the command
+    t.write(make_command(f0.seq, 0.05, True))
+    time.sleep(0.001)
+    t.read(0)
+    # 0.05 V at x0 accelerates at ~82 m/s^2: >= 4 ms of it (held from the sample) moves the
+    # disc >= 650 um; 1 ms of it (from the write; a late wake-up adds a little) ~41 um
+    moved = t.x1 - plant_cfg.x0[0]
+    if model_latency:
+        assert 0.0 < moved < 400e-6
+    else:
+        assert moved > 650e-6
+    t.close()

@@ -149,6 +149,7 @@ class TransportOptions:
     seed: int = 0
     noise_std_m: float | None = None
     free_run: bool = False
+    model_latency: bool = False  # virtual: a command acts when written, not at its sample
     inject: tuple[str, ...] = ()  # fault injections "kind@frame" (virtual transport)
     url: str | None = None  # port / channel of a real link
 

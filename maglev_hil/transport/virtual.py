@@ -4,11 +4,14 @@ It uses the same `SimulatedSensor` and `plant.advance` as the sampled-data simul
 ``free_run`` and the same seed the loop reproduces the simulator's sequence sample for sample:
 each read first advances the plant by exactly one period under the held command, then measures.
 
-In real time the plant is advanced by the time that really elapsed, split where the command
-changed: from the last state to the instant the command was written under the old voltage,
-then to the read under the new one. So compute latency and a late or skipped cycle cost what
-they would on a rig. The split is done lazily at the next read, which keeps the plant's cost
-out of the write (and out of the loop's compute time).
+In real time the plant is advanced by the time that really elapsed since the last read, so a
+late or skipped cycle costs what it would on a rig: the plant runs on under the voltage it
+has. Where the new voltage starts is a choice: by default at the sample instant of the frame
+the command answers (the sampled-data simulator's zero-order hold, so the two agree); with
+``model_latency`` at the instant the command is written, so the host's read and compute time
+delay every command as on a rig (measured: 5 % less energy (16) on the transient, 200 us on
+the cold first cycle). The split is done lazily at the next read, which keeps the plant's
+cost out of the write (and out of the loop's compute time).
 
 The rig side is modelled too: a support the disc rests on (it cannot fall below its initial
 position), the driver's voltage bounds, 0 V unless armed and enabled, and fault injection for
@@ -74,7 +77,7 @@ class VirtualTransport(Transport):
 
     def __init__(self, plant: PlantConfig, period_s: float = 1e-3, seed: int = 0,
                  noise_std_m: float | None = None, free_run: bool = False,
-                 inject: dict[str, int] | None = None) -> None:
+                 inject: dict[str, int] | None = None, model_latency: bool = False) -> None:
         super().__init__()
         if not period_s > 0.0:
             raise ValueError(f"period_s must be positive, got {period_s}")
@@ -82,6 +85,7 @@ class VirtualTransport(Transport):
         self.p = plant.params
         self.period_s = period_s
         self.free_run = free_run
+        self.model_latency = model_latency
         self.inject = dict(inject or {})
         self.sensor = SimulatedSensor(plant.sensor, seed, noise_std_m)
         self.floor_x1_m = plant.x0[0]  # the disc rests on its support at the initial position
@@ -103,7 +107,7 @@ class VirtualTransport(Transport):
         if opts.plant is None:
             raise ValueError("the virtual transport needs a plant config")
         return cls(opts.plant, opts.period_s, opts.seed, opts.noise_std_m, opts.free_run,
-                   parse_injections(opts.inject))
+                   parse_injections(opts.inject), opts.model_latency)
 
     # -- plant ---------------------------------------------------------------------------------
     def _step(self, dt_s: float, u: float, substeps: int | None = None) -> None:
@@ -187,6 +191,11 @@ class VirtualTransport(Transport):
         self.commands_received += 1
         u = self._driver_voltage(cmd)
         if self.free_run:
+            self.u = u
+            return
+        if not self.model_latency:  # acts from the sample it answers: the simulator's ZOH
+            if self._pending_ns:  # (a second command for the same sample replaces the first)
+                self._pending_ns = 0
             self.u = u
             return
         now = time.monotonic_ns()
