@@ -54,11 +54,15 @@ def test_real_time_default_run_agrees_with_the_simulators_spread(plant_cfg):
     assert t["cycles"] + t["skipped_cycles"] == 2000
     assert t["period_error_us"]["p50"] is not None
     cc = load_controller(DEFAULT_CONTROLLER)
-    ref = [compute_metrics(r.t, r.x1, r.y, r.f_u).settling_time_s for r in
-           (simulate(plant_cfg, cc, RunSpec(duration_s=1.0, seed=s)) for s in range(3))]
-    # real time adds the read + compute latency (~50-150 us) between sample and command,
-    # which settles a few samples earlier than the zero-latency simulator; 10 ms bounds it
-    assert min(ref) - 0.01 <= out["metrics"]["settling_time_s"] <= max(ref) + 0.01
+    ref = [compute_metrics(r.t, r.x1, r.y, r.f_u) for r in
+           (simulate(plant_cfg, cc, RunSpec(duration_s=2.0, seed=s)) for s in range(3))]
+    m = out["metrics"]
+    # commands act from the sample they answer, as in the simulator: the transient is the
+    # same up to the rig clock's microsecond jitter (and a skipped slot, if the host stalls)
+    settle = [r.settling_time_s for r in ref]
+    assert min(settle) - 0.0011 <= m["settling_time_s"] <= max(settle) + 0.0011
+    energy = [r.energy_j for r in ref]
+    assert min(energy) * 0.97 <= m["energy_j"] <= max(energy) * 1.03
     assert out["metrics"]["final_abs_x1_m"] < 1e-4
 
 
