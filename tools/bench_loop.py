@@ -44,7 +44,7 @@ def ensure_cyclictest() -> str | None:
 
 
 def run_loop(controller: Path, cycles: int, period_us: int, priority: int,
-             cpu: int) -> dict[str, Any]:
+             cpu: int, spin_us: float | None = None) -> dict[str, Any]:
     """The main job for `cycles` periods: its JSON summary and its raw timing arrays."""
     with tempfile.TemporaryDirectory() as tmp:
         log = Path(tmp) / "loop.npz"
@@ -52,6 +52,8 @@ def run_loop(controller: Path, cycles: int, period_us: int, priority: int,
                "--controller", str(controller), "--duration", f"{cycles * period_us / 1e6}",
                "--rate-hz", f"{1e6 / period_us}", "--rt", "--rt-priority", str(priority),
                "--cpu", str(cpu), "--json", "--no-progress", "--log", str(log)]
+        if spin_us is not None:
+            cmd += ["--spin-us", str(spin_us)]
         proc = subprocess.run(cmd, capture_output=True, text=True, cwd=ROOT)
         if proc.returncode != 0:
             raise SystemExit(f"bench: loop run failed ({proc.returncode}): {proc.stderr}")
@@ -152,9 +154,11 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--cpu", type=int, default=max(os.sched_getaffinity(0)))
     ap.add_argument("--controller", action="append", type=Path, default=None,
                     help="controller YAML (repeatable; default: ppi and ft_ppi_experiment)")
-    ap.add_argument("--rounds", type=int, default=5,
+    ap.add_argument("--spin-us", type=float, default=None,
+                    help="the loop's spin before each deadline (default: the loop's own)")
+    ap.add_argument("--rounds", type=int, default=20,
                     help="slices the cycles are split into, loop and cyclictest taking turns "
-                         "(default 5)")
+                         "(default 20: the VM's stalls come in bursts of seconds)")
     ap.add_argument("--json", action="store_true", help="print one JSON object")
     args = ap.parse_args(argv)
     exe = ensure_cyclictest()
@@ -172,7 +176,8 @@ def main(argv: list[str] | None = None) -> int:
     for r in range(args.rounds):
         print(f"bench: round {r + 1}/{args.rounds}", file=sys.stderr, flush=True)
         for c in controllers:
-            loop_parts[c.stem].append(run_loop(c, per, args.period_us, args.priority, args.cpu))
+            loop_parts[c.stem].append(run_loop(c, per, args.period_us, args.priority, args.cpu,
+                                               args.spin_us))
         ct_parts.append(run_cyclictest(exe, per, args.period_us, args.priority, args.cpu))
     ct = cyclictest_summary(ct_parts, args.period_us)
     report: dict[str, Any] = {"cyclictest_us": ct, "loops": {}, "rounds": args.rounds,
