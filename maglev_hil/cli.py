@@ -31,7 +31,8 @@ PROG = "maglev-hil"
 SUBCOMMANDS = ("simulate", "reproduce")
 EXIT_HELP = """exit status:
   0  the run completed (or was stopped by the user)
-  1  the simulated state left its envelope (diverged)
+  1  simulate: the state left its envelope (diverged; the main job reports that as a
+     safety fault, 3)
   2  bad input: a config, an option or a file
   3  a safety fault stopped the run
   4  the transport could not be opened or failed
