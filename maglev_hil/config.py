@@ -16,8 +16,6 @@ from typing import Any
 
 import yaml
 
-from maglev_hil.control.estimators import Estimator, make_estimator
-from maglev_hil.control.ppi import Gains, PPIController
 from maglev_hil.plant import PlantParams
 
 CONFIG_DIR = Path(__file__).resolve().parent.parent / "configs"
@@ -185,6 +183,30 @@ def load_plant(path: str | Path) -> PlantConfig:
     return PlantConfig(params, x0, SensorConfig(**d["sensor"]), env, where)
 
 
+@dataclass(frozen=True)
+class Gains:
+    """Gains of (3); alpha = 1 makes it the traditional P-PI (2)."""
+
+    k1: float
+    k2: float
+    k3: float
+    alpha: float = 1.0
+
+    def __post_init__(self) -> None:
+        if not 2.0 / 3.0 < self.alpha <= 1.0:
+            raise ValueError(f"alpha must be in (2/3, 1], got {self.alpha}")
+        for name in ("k1", "k2", "k3"):
+            if not getattr(self, name) > 0.0:
+                raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
+
+    @property
+    def exponents(self) -> tuple[float, float, float]:
+        """(alpha, (2 alpha - 1)/alpha, (3 alpha - 2)/alpha): the powers on x1, u0 and in z'."""
+        a = self.alpha
+        return a, (2.0 * a - 1.0) / a, (3.0 * a - 2.0) / a
+
+
+
 # -- controller --------------------------------------------------------------------------------
 CONTROLLER_SCHEMA: Schema = {
     "name": (str, None, REQUIRED),
@@ -256,39 +278,6 @@ def load_controller(path: str | Path) -> ControllerConfig:
                                      ("kind", "tau_s", "accel_std", "bias_std")}),
         source=where,
     )
-
-
-# -- building the runtime objects --------------------------------------------------------------
-def build_controller(
-    cc: ControllerConfig,
-    pc: PlantConfig,
-    period_s: float | None = None,
-    discretization: str | None = None,
-) -> PPIController:
-    """The discrete controller of a config; period and discretization may be overridden."""
-    return PPIController(
-        cc.gains,
-        period_s or cc.period_s,
-        pc.params,
-        discretization or cc.discretization,  # type: ignore[arg-type]
-        u_min=cc.u_min,
-        u_max=cc.u_max,
-        bumpless=cc.bumpless,
-    )
-
-
-def build_estimator(
-    cc: ControllerConfig,
-    pc: PlantConfig,
-    period_s: float | None = None,
-    noise_std_m: float | None = None,
-) -> Estimator:
-    """The velocity estimator of a config, tuned to the sensor noise it will see."""
-    e = cc.estimator
-    sigma = pc.sensor.noise_std_m if noise_std_m is None else noise_std_m
-    opts = {"tau_s": e.tau_s} if e.kind == "dirty" else {"accel_std": e.accel_std,
-                                                         "bias_std": e.bias_std}
-    return make_estimator(e.kind, period_s or cc.period_s, pc.params, sigma, **opts)
 
 
 DEFAULT_PLANT = CONFIG_DIR / "plant" / "paper.yaml"

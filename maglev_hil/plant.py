@@ -117,7 +117,12 @@ def rk4_step(x1, x2, u, h: float, p: PlantParams):
     )
 
 
-def advance(x1, x2, u, dt: float, p: PlantParams, substeps: int = 4):
+#: RK4 steps per 1 ms period, for the simulator and the virtual rig alike (their agreement
+#: sample for sample depends on it).
+DEFAULT_SUBSTEPS = 4
+
+
+def advance(x1, x2, u, dt: float, p: PlantParams, substeps: int = DEFAULT_SUBSTEPS):
     """Advance the plant by dt under a held input u, with `substeps` RK4 steps.
 
     Four RK4 steps per millisecond are the simulator's default: over 1 s of each paper gain set

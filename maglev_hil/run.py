@@ -33,11 +33,10 @@ from maglev_hil.config import (
     DEFAULT_CONTROLLER,
     DEFAULT_PLANT,
     ConfigError,
-    build_controller,
-    build_estimator,
     load_controller,
     load_plant,
 )
+from maglev_hil.control import build_controller, build_estimator
 from maglev_hil.logging_sink import COLUMNS, FLAG_FRAME, MemorySink, Recorder, Sink, sink_for_path
 from maglev_hil.loop import DEFAULT_SPIN_NS, Controller, ControlLoop
 from maglev_hil.metrics import compute_metrics

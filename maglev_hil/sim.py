@@ -26,16 +26,17 @@ from typing import Literal
 
 import numpy as np
 
-from maglev_hil.config import ControllerConfig, PlantConfig, build_controller, build_estimator
+from maglev_hil.config import ControllerConfig, PlantConfig
+from maglev_hil.control import build_controller, build_estimator
 from maglev_hil.control.ppi import BatchPPI
-from maglev_hil.plant import advance, coil_force
+from maglev_hil.plant import DEFAULT_SUBSTEPS, advance, coil_force
 from maglev_hil.sensor import SimulatedSensor, noise_matrix
 
 Mode = Literal["continuous", "sampled"]
 Feedback = Literal["true", "estimated"]
 
 CONTINUOUS_STEP_S = 1e-5
-SAMPLED_SUBSTEPS = 4
+SAMPLED_SUBSTEPS = DEFAULT_SUBSTEPS
 
 
 @dataclass

@@ -20,11 +20,10 @@ from maglev_hil.config import (
     DEFAULT_CONTROLLER,
     DEFAULT_PLANT,
     ConfigError,
-    build_controller,
-    build_estimator,
     load_controller,
     load_plant,
 )
+from maglev_hil.control import build_controller, build_estimator
 from maglev_hil.control.estimators import DirtyDerivative, KalmanEstimator
 from maglev_hil.control.ppi import PPIController
 from maglev_hil.plant import PlantParams, hold_input, input_gain

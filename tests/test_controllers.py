@@ -7,7 +7,7 @@ import math
 import numpy as np
 import pytest
 
-from maglev_hil.config import build_controller
+from maglev_hil.control import build_controller
 from maglev_hil.control.ppi import (
     MAX_ITERATIONS,
     NEWTON_ITERATIONS,

@@ -7,7 +7,8 @@ import time
 import numpy as np
 import pytest
 
-from maglev_hil.config import CONFIG_DIR, build_controller, build_estimator, load_controller
+from maglev_hil.config import CONFIG_DIR, load_controller
+from maglev_hil.control import build_controller, build_estimator
 from maglev_hil.logging_sink import COLUMNS, FLAG_FINAL, FLAG_FRAME, MemorySink, Recorder
 from maglev_hil.loop import ControlLoop, Scheduler, TimingRecord
 from maglev_hil.safety import SafetyConfig, Supervisor

@@ -21,14 +21,8 @@ import time
 import numpy as np
 from scipy.integrate import solve_ivp
 
-from maglev_hil.config import (
-    CONFIG_DIR,
-    DEFAULT_PLANT,
-    build_controller,
-    build_estimator,
-    load_controller,
-    load_plant,
-)
+from maglev_hil.config import CONFIG_DIR, DEFAULT_PLANT, load_controller, load_plant
+from maglev_hil.control import build_controller, build_estimator
 from maglev_hil.plant import rhs
 from maglev_hil.sensor import SimulatedSensor
 from maglev_hil.sim import RunSpec, simulate, simulate_batch

@@ -1,0 +1,46 @@
+"""The controllers and estimators, and building them from configs.
+
+`build_controller` / `build_estimator` turn the validated config dataclasses into the
+runtime objects the loop and the simulator share (config sits below control: it knows
+nothing of them).
+"""
+
+from __future__ import annotations
+
+from maglev_hil.config import ControllerConfig, PlantConfig
+from maglev_hil.control.estimators import Estimator, make_estimator
+from maglev_hil.control.ppi import PPIController
+
+__all__ = ["build_controller", "build_estimator"]
+
+
+def build_controller(
+    cc: ControllerConfig,
+    pc: PlantConfig,
+    period_s: float | None = None,
+    discretization: str | None = None,
+) -> PPIController:
+    """The discrete controller of a config; period and discretization may be overridden."""
+    return PPIController(
+        cc.gains,
+        period_s or cc.period_s,
+        pc.params,
+        discretization or cc.discretization,  # type: ignore[arg-type]
+        u_min=cc.u_min,
+        u_max=cc.u_max,
+        bumpless=cc.bumpless,
+    )
+
+
+def build_estimator(
+    cc: ControllerConfig,
+    pc: PlantConfig,
+    period_s: float | None = None,
+    noise_std_m: float | None = None,
+) -> Estimator:
+    """The velocity estimator of a config, tuned to the sensor noise it will see."""
+    e = cc.estimator
+    sigma = pc.sensor.noise_std_m if noise_std_m is None else noise_std_m
+    opts = {"tau_s": e.tau_s} if e.kind == "dirty" else {"accel_std": e.accel_std,
+                                                         "bias_std": e.bias_std}
+    return make_estimator(e.kind, period_s or cc.period_s, pc.params, sigma, **opts)

@@ -39,6 +39,7 @@ from typing import Literal
 
 import numpy as np
 
+from maglev_hil.config import Gains
 from maglev_hil.plant import PlantParams, hold_input, input_gain_at
 
 Discretization = Literal["explicit", "implicit"]
@@ -56,29 +57,6 @@ POLISH_ABOVE_ULPS = 32
 #: Upper bound on the bracketed solver's iterations: bisection alone halves a bracket of width
 #: 1e3 V to an ulp of 1e-3 V in about 70 steps, so 100 always reaches machine precision.
 MAX_ITERATIONS = 100
-
-
-@dataclass(frozen=True)
-class Gains:
-    """Gains of (3); alpha = 1 makes it the traditional P-PI (2)."""
-
-    k1: float
-    k2: float
-    k3: float
-    alpha: float = 1.0
-
-    def __post_init__(self) -> None:
-        if not 2.0 / 3.0 < self.alpha <= 1.0:
-            raise ValueError(f"alpha must be in (2/3, 1], got {self.alpha}")
-        for name in ("k1", "k2", "k3"):
-            if not getattr(self, name) > 0.0:
-                raise ValueError(f"{name} must be positive, got {getattr(self, name)}")
-
-    @property
-    def exponents(self) -> tuple[float, float, float]:
-        """(alpha, (2 alpha - 1)/alpha, (3 alpha - 2)/alpha): the powers on x1, u0 and in z'."""
-        a = self.alpha
-        return a, (2.0 * a - 1.0) / a, (3.0 * a - 2.0) / a
 
 
 def spow(s: float, p: float) -> float:

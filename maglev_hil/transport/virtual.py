@@ -24,7 +24,7 @@ import math
 import time
 
 from maglev_hil.config import PlantConfig
-from maglev_hil.plant import advance
+from maglev_hil.plant import DEFAULT_SUBSTEPS, advance
 from maglev_hil.sensor import SimulatedSensor
 from maglev_hil.transport.base import (
     PROTOCOL_VERSION,
@@ -150,7 +150,7 @@ class VirtualTransport(Transport):
         now = time.monotonic_ns()
         if k > 0:
             if self.free_run:
-                self._step(self.period_s, self.u, 4)
+                self._step(self.period_s, self.u, DEFAULT_SUBSTEPS)
             else:
                 if self._pending_ns:
                     self._step((self._pending_ns - self._t_ns) * 1e-9, self.u)
