@@ -54,11 +54,7 @@ def encode_can(msg: Message, node_id: int = 1) -> tuple[int, bytes]:
     if not 0 <= node_id <= MAX_NODE_ID:
         can_id(msg.MSG_TYPE, node_id)  # raises the range error
     arb = msg.MSG_TYPE << NODE_BITS | node_id
-    table = CRC8_TABLE
-    crc = _ID_CRC[arb]
-    for byte in body:
-        crc = table[crc ^ byte]
-    return arb, bytes((crc,)) + body
+    return arb, bytes((e2e_crc(arb, body),)) + body
 
 
 def decode_can(arbitration_id: int, data: bytes) -> tuple[int, Message]:
@@ -70,13 +66,11 @@ def decode_can(arbitration_id: int, data: bytes) -> tuple[int, Message]:
         raise DecodeError(Reason.UNKNOWN_TYPE, f"message type {arbitration_id >> NODE_BITS}")
     if len(data) != CAN_PAYLOAD_LEN:
         raise DecodeError(Reason.BAD_LENGTH, f"{len(data)} bytes, expected {CAN_PAYLOAD_LEN}")
-    table = CRC8_TABLE
-    crc = _ID_CRC[arbitration_id]
-    for byte in data[1:]:
-        crc = table[crc ^ byte]
+    body = data[1:]
+    crc = e2e_crc(arbitration_id, body)
     if crc != data[0]:
         raise DecodeError(Reason.BAD_CRC, f"crc 0x{data[0]:02x}, computed 0x{crc:02x}")
-    return arbitration_id & NODE_MASK, unpack(data[1:])  # type: ignore[operator]
+    return arbitration_id & NODE_MASK, unpack(body)  # type: ignore[operator]
 
 
 class CanDecoder:
