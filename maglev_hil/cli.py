@@ -68,6 +68,28 @@ def _non_negative_float(text: str) -> float:
     return v
 
 
+def _seed(text: str) -> int:
+    try:
+        v = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not an integer: {text!r}") from None
+    if v < 0:
+        raise argparse.ArgumentTypeError(f"must be >= 0, got {text!r}")
+    return v
+
+
+def _runs(text: str) -> int:
+    v = _seed(text)
+    if v < 1:
+        raise argparse.ArgumentTypeError(f"must be >= 1, got {text!r}")
+    return v
+
+
+#: The most samples one simulation may hold (10 series of float64: ~8 GB); beyond this a
+#: --duration / --period-s pair is a typo, not a plan.
+MAX_SAMPLES = 100_000_000
+
+
 def _x0(text: str) -> tuple[float, float]:
     parts = text.split(",")
     try:
@@ -115,7 +137,7 @@ def simulate_parser() -> argparse.ArgumentParser:
                    help="default: the controller config's (continuous mode: implicit)")
     p.add_argument("--noise-std", type=_non_negative_float, default=None, metavar="M",
                    help="sensor noise standard deviation in metres (default: the plant config's)")
-    p.add_argument("--seed", type=int, default=0, help="noise seed (default: 0)")
+    p.add_argument("--seed", type=_seed, default=0, help="noise seed, >= 0 (default: 0)")
     p.add_argument("--x0", type=_x0, default=None, metavar="X1,X2",
                    help="initial state in m and m/s (default: the plant config's)")
     p.add_argument("--out", type=Path, default=None, metavar="FILE",
@@ -141,10 +163,14 @@ def _simulate(argv: Sequence[str]) -> int:
     spec = RunSpec(mode=args.mode, duration_s=args.duration, period_s=args.period_s,
                    discretization=args.discretization, feedback=args.feedback,
                    noise_std_m=args.noise_std, seed=args.seed, x0=args.x0)
+    step = spec.resolved(pc, cc).period_s
+    if args.duration / step > MAX_SAMPLES:
+        return _fail(f"--duration {args.duration:g} s at a {step:g} s step is "
+                     f"{args.duration / step:.3g} samples (at most {MAX_SAMPLES:.0e})")
+    if step > args.duration:
+        return _fail(f"--period-s {step:g} is longer than --duration {args.duration:g}")
     rec = simulate(pc, cc, spec)
-    m = compute_metrics(rec.t, rec.x1, rec.y, rec.f_u)
-    metrics = m.to_dict()
-    metrics["final_abs_x1_m"] = float(abs(rec.x1[-1])) if len(rec) else None
+    metrics = compute_metrics(rec.t, rec.x1, rec.y, rec.f_u).to_dict()
     if args.out is not None:
         try:
             rec.save(args.out)
@@ -188,7 +214,7 @@ def _reproduce(argv: Sequence[str]) -> int:
                 "Markdown table of our metrics beside Tables II and III.", epilog=EXIT_HELP,
                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--out", type=Path, required=True, metavar="DIR", help="output directory")
-    p.add_argument("--runs", type=int, default=10,
+    p.add_argument("--runs", type=_runs, default=10,
                    help="seeded sampled-data runs per controller for the Table III "
                         "comparison (default: 10)")
     args = p.parse_args(argv)

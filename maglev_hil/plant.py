@@ -43,11 +43,6 @@ class PlantParams:
         """The gap d at the set point, b - xi*."""
         return self.b_m - self.xi_star_m
 
-    @property
-    def singular_x1_m(self) -> float:
-        """The x1 at which the gap closes and the force model is singular."""
-        return -self.gap0_m if self.gap_sign == "paper" else self.gap0_m
-
 
 def gap(x1, p: PlantParams):
     """The gap d(x1) that enters (9) and (10)."""

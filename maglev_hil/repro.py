@@ -80,9 +80,7 @@ def _first_time_below(rec: SimRecord, level: float) -> float | None:
 
 
 def _metrics(rec: SimRecord) -> dict[str, Any]:
-    m = compute_metrics(rec.t, rec.x1, rec.y, rec.f_u).to_dict()
-    m["final_abs_x1_m"] = float(abs(rec.x1[-1]))
-    return m
+    return compute_metrics(rec.t, rec.x1, rec.y, rec.f_u).to_dict()
 
 
 def _fmt(v: Any, spec: str = ".3g") -> str:
@@ -96,6 +94,14 @@ def _fmt(v: Any, spec: str = ".3g") -> str:
 def reproduce(out_dir: str | Path, runs: int = 10) -> int:
     """Write the figures and tables into out_dir; returns an exit status."""
     try:
+        return _reproduce(out_dir, runs)
+    except OSError as exc:  # the disk filled or the directory went away mid-run
+        print(f"maglev-hil: error: --out {out_dir}: {exc.strerror or exc}", file=sys.stderr)
+        return exitcodes.BAD_INPUT
+
+
+def _reproduce(out_dir: str | Path, runs: int) -> int:
+    try:
         import matplotlib
 
         matplotlib.use("Agg")
@@ -105,8 +111,11 @@ def reproduce(out_dir: str | Path, runs: int = 10) -> int:
               file=sys.stderr)
         return exitcodes.BAD_INPUT
     out = Path(out_dir)
-    try:
+    try:  # fail now, not after the runs: make the directory and prove it takes a file
         out.mkdir(parents=True, exist_ok=True)
+        probe = out / ".maglev-hil-write-test"
+        probe.write_bytes(b"")
+        probe.unlink()
     except OSError as exc:
         print(f"maglev-hil: error: --out {out}: {exc.strerror}", file=sys.stderr)
         return exitcodes.BAD_INPUT
@@ -330,7 +339,3 @@ def _markdown(r: dict[str, Any], runs: int) -> str:
         "",
     ]
     return "\n".join(lines)
-
-
-if __name__ == "__main__":
-    raise SystemExit(reproduce(sys.argv[1] if len(sys.argv) > 1 else "docs/paper"))

@@ -187,9 +187,7 @@ def _syntax_error(tmp_path: Path) -> Path:
         (lambda tp: ["--out", tp / "no_such_dir" / "x.csv"], ["--out"]),
         (lambda tp: ["--x0", "0.02,0"], ["--x0"]),
         (lambda tp: ["--x0", "-0.01,0"], ["--x0"]),
-        # BUG (cli.py _simulate: the --x0 envelope check tests only x1): an initial velocity
-        # outside envelope.x2_mps (5 m/s) gives an empty record, and compute_metrics raises
-        # "ValueError: t is empty" -> a traceback and exit status 1.
+        # an initial velocity outside envelope.x2_mps (5 m/s) is refused like a position
         (lambda tp: ["--x0", "0,10"], ["--x0"]),
         (lambda tp: ["--bogus-option"], ["--bogus-option"]),
     ],
@@ -304,3 +302,15 @@ def test_noise_std_zero_removes_the_seed_dependence():
                             "--json").stdout)
     assert a["metrics"] == b["metrics"]
     assert a["run"]["noise_std_m"] == 0.0
+
+
+@pytest.mark.parametrize(
+    "args, needles",
+    [(["--seed", "-1"], ["--seed"]),
+     (["--duration", "1e300"], ["--duration", "samples"]),
+     (["--period-s", "1e-13"], ["samples"]),
+     (["--period-s", "5", "--duration", "1"], ["--period-s", "longer"])],
+    ids=["seed-negative", "duration-huge", "step-tiny", "period-over-duration"],
+)
+def test_impossible_runs_are_refused_before_they_start(args, needles):
+    assert_bad_input(simulate(*args, "--json"), *needles)

@@ -376,3 +376,13 @@ def test_shipped_file_round_trips_through_the_variant_writer(tmp_path, name):
     assert {k: v for k, v in vars(a).items() if k != "source"} == {
         k: v for k, v in vars(b).items() if k != "source"
     }
+
+
+@pytest.mark.parametrize("loader", [load_plant, load_controller])
+def test_binary_file_is_one_line(tmp_path, loader):
+    p = tmp_path / "binary.yaml"
+    p.write_bytes(b"\xff\xfe\x00garbage")
+    with pytest.raises(ConfigError) as info:
+        loader(p)
+    assert str(p) in str(info.value) and "UTF-8" in str(info.value)
+    assert "\n" not in str(info.value)

@@ -92,7 +92,8 @@ def test_linear_p_pi_closed_loop_poles_match_characteristic_polynomial(plant_cfg
 @pytest.mark.parametrize("gains", [FT13, Gains(12.65, 3.45, 8.35, 0.75), Gains(5, 4, 30, 0.8),
                                    Gains(5, 4, 30, 0.7)])
 def test_implicit_root_matches_bisection_to_rounding(gains):
-    """Newton in (r, v) plus polish agrees with plain bisection on F(u) over random states from
+    """Newton in (r, v) plus polish agrees with a bracketed Newton-bisection on F(u) itself (the
+    fallback, a different method in a different variable) over random states from
     1e-20 m to millimetres, from random starting guesses. Both are limited by F's own rounding
     noise (w is a difference of terms ~1e3 times larger): 55 ulps was the worst measured over
     3000 states for alpha = 0.7, so 64 ulps is the bound; F changes sign across it."""
@@ -103,7 +104,6 @@ def test_implicit_root_matches_bisection_to_rounding(gains):
         x2 = rng.normal() * 10.0 ** rng.uniform(-20, -1)
         z = -hold_input(P) / gains.k3 + rng.normal() * 10.0 ** rng.uniform(-8, -3)
         coeffs = c._coefficients(x1, x2)
-        c._v = rng.normal() * 0.01
         u = c._solve(*coeffs, z, rng.normal() * 0.1)
         assert c.iterations <= MAX_ITERATIONS
         if u in (c.u_min, c.u_max):
@@ -189,9 +189,11 @@ def test_batch_law_equals_scalar_law(plant_cfg, controllers, name, disc):
     for _ in range(20):
         ub = batch.update(x1, x2)
         us = np.array([c.update(a, b) for c, a, b in zip(scalars, x1, x2, strict=True)])
-        # both solvers stop within a few ulps of the root, by different tests (the batch runs
-        # every run until all are done, and polishes once); z' = T*[w]^(1/3) with w ~ 0 turns
-        # ulps of u into up to ~1e-9 relative in z (1.1e-9 measured), so z gets 1e-8
+        # both solvers stop within rounding of the root, by different tests (the batch runs
+        # every run until all are done and does not polish: <= 2e-13 relative in u); z' =
+        # T*[w]^(1/3) next to w = 0 amplifies that ~1e5-fold, so z is compared by what it
+        # contributes to the input, k3*z: 9.6e-11 V worst measured, bound 1e-9 V
         np.testing.assert_allclose(ub, us, rtol=1e-10, atol=1e-15)
-        np.testing.assert_allclose(batch.z, [c.z for c in scalars], rtol=1e-8, atol=1e-18)
+        k3 = controllers[name].gains.k3
+        np.testing.assert_allclose(k3 * batch.z, [k3 * c.z for c in scalars], rtol=0, atol=1e-9)
         x1, x2 = advance(x1, x2, ub, 1e-3, P)

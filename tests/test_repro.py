@@ -50,3 +50,10 @@ def test_unwritable_output_is_one_line(tmp_path):
                            str(target / "sub")], capture_output=True, text=True)
     assert proc.returncode == 2
     assert proc.stderr.count("\n") == 1 and "Traceback" not in proc.stderr
+
+
+@pytest.mark.parametrize("runs", ["0", "-3", "x"])
+def test_bad_runs_is_one_line(tmp_path, runs):
+    proc = subprocess.run([sys.executable, "-m", "maglev_hil.cli", "reproduce", "--out",
+                           str(tmp_path), "--runs", runs], capture_output=True, text=True)
+    assert proc.returncode == 2 and "--runs" in proc.stderr and "Traceback" not in proc.stderr

@@ -1,15 +1,15 @@
 """Regenerate docs/paper/: the paper's figures and our metrics beside its tables.
 
-    python tools/reproduce_paper.py [DIR] [--runs N]     (same as: maglev-hil reproduce --out DIR)
+    python tools/reproduce_paper.py [DIR] [RUNS]     (the same as: maglev-hil reproduce --out DIR)
 """
 
 from __future__ import annotations
 
 import sys
 
-from maglev_hil.cli import main
+from maglev_hil.repro import reproduce
 
 if __name__ == "__main__":
     args = sys.argv[1:]
-    out = args.pop(0) if args and not args[0].startswith("-") else "docs/paper"
-    raise SystemExit(main(["reproduce", "--out", out, *args]))
+    raise SystemExit(reproduce(args[0] if args else "docs/paper",
+                               runs=int(args[1]) if len(args) > 1 else 10))

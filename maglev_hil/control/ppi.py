@@ -17,9 +17,11 @@ paper's gains (the velocity loop gain T*l*k2 is about 14.5 for (14)):
   is affine in u, x_{k+1} = A + B*u with B > 0, so the residual
   F(u) = u + k2*[w(u)]^e1 + k3*(z + T*[w(u)]^e2),  w(u) = u0(x_{k+1}(u)),
   is strictly increasing and has one root. It is found by Newton's method in variables where the
-  law is smooth (see `PPIController._newton2`; 3-4 steps from the previous input), then a Newton
-  polish in u, to the rounding noise of F itself (within 64 ulps of bisection, measured); a
-  bracketed solver that cannot fail (at most ``MAX_ITERATIONS`` steps) is the fallback. This is
+  law is smooth (see `PPIController._newton2`; 1-3 steps from a start at the input that zeroes
+  the predicted u0), polished by Newton in u where recovering u cancels digits (~2 % of
+  samples), to the rounding noise of F itself (within 64 ulps of a bracketed Newton-bisection
+  on F, measured); that bracketed solver, which cannot fail (at most ``MAX_ITERATIONS`` steps),
+  is the fallback. This is
   the consistent implicit discretization of Polyakov, Efimov & Brogliato (2019); it keeps
   finite-time convergence under sampling.
 
@@ -40,7 +42,7 @@ from typing import Literal
 import numpy as np
 
 from maglev_hil.config import Gains
-from maglev_hil.plant import PlantParams, hold_input, input_gain_at
+from maglev_hil.plant import PlantParams, hold_input
 
 Discretization = Literal["explicit", "implicit"]
 
@@ -196,7 +198,8 @@ class PPIController:
         """The root of the monotone residual, clamped to [u_min, u_max]."""
         if self._lin:  # the linear law: F is affine in u, solve it exactly
             self.iterations = 0
-            return _linear_root(self.gains, self.period_s, a1, b1, a2, b2, z)
+            u = _linear_root(self.gains, self.period_s, a1, b1, a2, b2, z)
+            return min(max(u, self.u_min), self.u_max)
         u = self._newton2(a1, b1, a2, b2, z, guess)
         if u is None:
             return self._bracketed(a1, b1, a2, b2, z, guess)
@@ -409,7 +412,8 @@ class BatchPPI:
         """`PPIController._solve` with masks: cusp start, Newton in (r, v)."""
         c = self.c
         if c.gains.alpha == 1.0:
-            return _linear_root(c.gains, c.period_s, a1, b1, a2, b2, z)
+            return np.clip(_linear_root(c.gains, c.period_s, a1, b1, a2, b2, z),
+                           c.u_min, c.u_max)
         g, t = c.gains, c.period_s
         ea, e1, e2 = g.exponents
         p, q, s = 1.0 / ea, 1.0 / e2, e1 / e2
@@ -479,12 +483,8 @@ class BatchPPI:
             raw = -g.k2 * spow_array(u0, e1) - g.k3 * self.z
             dz = t * spow_array(u0, e2)
         else:
-            pr, p = c._pred, c.plant
-            lk = input_gain_at(x1, p)
-            a1 = x1 + pr.phi * x2 - p.g0_mps2 * pr.psi
-            b1 = lk * pr.psi
-            a2 = pr.decay * x2 - p.g0_mps2 * pr.phi
-            b2 = lk * pr.phi
+            a1, b1, a2, b2 = c._coefficients(x1, x2)  # arithmetic only: arrays work
+            p = c.plant
             if not self._started:
                 self._started = True
                 if c.bumpless:
