@@ -41,19 +41,25 @@ class Controller(Protocol):
 
 
 class Estimator(Protocol):
-    def update(self, y_m: float, u_prev: float) -> tuple[float, float]: ...
+    def update(self, y_m: float, u_prev: float, steps: int = 1) -> tuple[float, float]: ...
 
 
 class Scheduler:
-    """Absolute-deadline periodic wake-ups with skip-on-overrun."""
+    """Absolute-deadline periodic wake-ups with skip-on-overrun.
+
+    `clock` (int ns) and `sleep` (seconds) are injectable so the deadline arithmetic can be
+    tested on a fake clock.
+    """
 
     def __init__(self, period_ns: int, spin_ns: int = DEFAULT_SPIN_NS,
-                 clock: Callable[[], int] = time.monotonic_ns) -> None:
+                 clock: Callable[[], int] = time.monotonic_ns,
+                 sleep: Callable[[float], None] = time.sleep) -> None:
         if period_ns <= 0:
             raise ValueError("period_ns must be positive")
         self.period_ns = int(period_ns)
         self.spin_ns = max(0, min(int(spin_ns), self.period_ns))
         self.clock = clock
+        self.sleep = sleep
         self.t0 = 0
         self.deadline = 0  # the deadline of the next cycle
         self.deadline_misses = 0
@@ -69,11 +75,15 @@ class Scheduler:
         """The slot index of the next deadline (cycles run plus cycles skipped)."""
         return (self.deadline - self.t0) // self.period_ns
 
-    def wait(self) -> tuple[int, int, int]:
+    def wait(self, end_slot: int | None = None) -> tuple[int, int, int]:
         """Wait for the next deadline; returns (wake_ns, deadline_ns, skipped).
 
         If the next deadline has already passed (the last cycle overran), the passed slots
-        are skipped: the wait is for the first deadline still in the future.
+        are skipped: the wait is for the first deadline still in the future. With
+        `end_slot` (the run's slot count), skips stop at the end: when the first future
+        deadline is at or past end_slot, the skip count is capped there, nothing is slept,
+        and the deadline returned (and `slot` afterwards) is end_slot's: the run is over, and
+        cycles run + cycles skipped == end_slot.
         """
         t, clock = self.period_ns, self.clock
         d = self.deadline
@@ -81,12 +91,20 @@ class Scheduler:
         skipped = 0
         if now > d:
             skipped = -(-(now - d) // t)  # ceil
+            if end_slot is not None:
+                end = self.t0 + end_slot * t
+                if d + skipped * t >= end:  # the overrun ran into the end of the run
+                    skipped = max(0, (end - d) // t)
+                    self.deadline_misses += 1
+                    self.skipped_cycles += skipped
+                    self.deadline = end
+                    return now, end, skipped
             d += skipped * t
             self.deadline_misses += 1
             self.skipped_cycles += skipped
         remaining = d - now
         if remaining > self.spin_ns:
-            time.sleep((remaining - self.spin_ns) * 1e-9)
+            self.sleep((remaining - self.spin_ns) * 1e-9)
         now = clock()
         while now < d:
             now = clock()
@@ -158,14 +176,16 @@ class ControlLoop:
 
     `stop_requested` may be set from a signal handler; the loop then ends after the current
     cycle. Whatever ends the run, the last command written is the safe one (0 V, disabled).
+
+    Every `status_every` cycles the loop stores its latest values (`cycle`, `last_t_s`,
+    `last_y`, `last_u`: plain attribute stores, nothing else) for a progress display that
+    runs on another thread; the loop itself never formats or writes anything.
     """
 
     def __init__(self, transport: Transport, estimator: Estimator, controller: Controller,
                  supervisor: Supervisor, recorder: Recorder, period_s: float, n_slots: int,
                  free_run: bool = False, spin_ns: int = DEFAULT_SPIN_NS,
-                 drive: bool = True,
-                 progress: Callable[[ControlLoop], None] | None = None,
-                 progress_every: int = 200) -> None:
+                 drive: bool = True, status_every: int = 50) -> None:
         self.transport = transport
         self.estimator = estimator
         self.controller = controller
@@ -178,15 +198,13 @@ class ControlLoop:
         self.drive = drive  # False: dry run, the controller is not run, coils never enabled
         self.scheduler = Scheduler(self.period_ns, spin_ns)
         self.timing = TimingRecord(n_slots, self.period_ns)
-        self.progress = progress
-        self.progress_every = max(1, progress_every)
+        self.status_every = max(1, status_every)
         self.stop_requested = False
         self.stop_reason = ""
-        # the latest values, for a progress line
+        # the latest values, for a progress display (stored every status_every cycles)
         self.cycle = 0
         self.last_y = math.nan
         self.last_u = 0.0
-        self.last_seq = 0
         self.last_t_s = 0.0
 
     def request_stop(self, reason: str = "signal") -> None:
@@ -202,18 +220,24 @@ class ControlLoop:
         wake_a, int_a, read_a, comp_a, skip_a = (tm.wake_latency_ns, tm.interval_ns, tm.read_ns,
                                                  tm.compute_ns, tm.skipped)
         sched = self.scheduler
+        wait = sched.wait
         clock = time.monotonic_ns
         period_ns, period_s, n_slots = self.period_ns, self.period_s, self.n_slots
         half = period_ns // 2
         free_run, drive = self.free_run, self.drive
         read, write, push, truth = tr.read, tr.write, rec.push, tr.truth
-        progress, every = self.progress, self.progress_every
+        every = self.status_every
         nan = math.nan
+        # free-run: the plant's clock, not the host's, is what counts; a host pause must not
+        # make a frame "stale" and change what the run computes
+        sup.check_frame_age = not free_run
         u_applied = 0.0  # the voltage the coil holds: what the estimator must be told
         seq = 0
         t_s = 0.0
         k = 0
-        slot = 0
+        slot = 0  # the slot of the current cycle
+        next_slot = 0  # the first slot not yet run or skipped: the slot count so far
+        est_slot = -1  # the slot of the last frame the estimator was updated with
         prev_wake = 0
         stopped_by = "completed"
         if drive:
@@ -224,19 +248,20 @@ class ControlLoop:
                 if self.stop_requested:
                     stopped_by = "signal"
                     break
+                if next_slot >= n_slots:
+                    slot = next_slot
+                    break
                 if free_run:
                     wake = clock()
                     deadline, skipped = wake, 0
-                    slot = k
                 else:
-                    slot = sched.slot
-                    if slot >= n_slots:
-                        break
-                    wake, deadline, skipped = sched.wait()
-                    slot = (deadline - sched.t0) // period_ns
-                if slot >= n_slots:
+                    wake, deadline, skipped = wait(n_slots)
+                slot = next_slot + skipped
+                next_slot = slot + 1
+                if slot >= n_slots:  # a stall ran into the end: the skips are counted
+                    next_slot = n_slots
                     break
-                frame = read(wake + half)
+                frame = read(wake + half, wake)
                 t_in = clock()
                 dt_s = (1 + skipped) * period_s
                 x1h = x2h = u_ctrl = y = nan
@@ -244,18 +269,23 @@ class ControlLoop:
                 if frame is None:  # hold the last command until the timeout trips
                     u_cmd = sup.limit(u_applied, dt_s, k, t_s) if sup.no_frame(k, t_s) else 0.0
                 else:
-                    flags = FLAG_FRAME
                     seq = frame.seq
                     t_s = frame.rig_time_us * 1e-6
                     y = frame.x1_m
                     if sup.check_frame(frame, t_in, k, t_s):
-                        x1h, x2h = est.update(y, u_applied)
+                        flags = FLAG_FRAME
+                        # the periods since the last estimate: more than one after skipped
+                        # slots or missing / stale frames (the plant ran on meanwhile)
+                        x1h, x2h = est.update(y, u_applied, slot - est_slot)
+                        est_slot = slot
                         if drive:
                             u_ctrl = ctrl.update(x1h, x2h)
                             u_cmd = sup.limit(u_ctrl, dt_s, k, t_s)
                         else:
                             u_cmd = 0.0
                     else:  # rejected: the safe value on a fault, else hold (stale frame)
+                        if sup.fault is not None:
+                            flags = FLAG_FRAME  # the frame was acted on: it tripped the fault
                         u_cmd = sup.limit(u_applied, dt_s, k, t_s)
                 enable = sup.active
                 if not enable:
@@ -279,16 +309,15 @@ class ControlLoop:
                 if fault is not None:
                     stopped_by = "fault"
                     break
-                if progress is not None and k % every == 0:
+                if k % every == 0:
                     self.cycle, self.last_y, self.last_u, self.last_t_s = k, y, u_cmd, t_s
-                    progress(self)
         except Exception as exc:  # a bug or a dead link mid-cycle: fault, then the safe stop
             sup.trip(FaultKind.LOOP_ERROR, k, t_s, f"{type(exc).__name__}: {exc}")
             stopped_by = "fault"
         finally:
             self._final_command(seq, k, slot, t_s)
         self.cycle = k
-        return LoopResult(k, (slot if free_run else sched.slot), stopped_by,
+        return LoopResult(k, next_slot, stopped_by,
                           sched.deadline_misses, sched.skipped_cycles)
 
     def _final_command(self, seq: int, k: int, slot: int, t_s: float) -> None:

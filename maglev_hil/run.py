@@ -8,10 +8,15 @@ status (maglev_hil.exitcodes) and never calls sys.exit; every error a user can c
 one line on stderr. SIGINT/SIGTERM stop the loop after the current cycle: safe command, log
 flushed, transport closed, exit 0.
 
-The progress line goes to stderr at <= 5 Hz from the loop thread outside the timed section
-(after the cycle's record is handed off); by default only when stderr is a terminal
-(--progress forces it, --no-progress silences it). It never touches stdout, so --json stays
-one object.
+The entry point is `maglev_hil.cli` (``maglev-hil`` / ``python -m maglev_hil``): it adds
+--plant and --controller (``cli.add_config_arguments``) and this module's options
+(`add_run_arguments`), then calls `run_main`.
+
+The progress line is printed by a small daemon thread at <= 5 Hz, never by the loop: the loop
+only stores its latest values every few cycles (plain attribute stores), so neither the
+formatting nor a blocking stderr write (a full pipe) can stall a cycle. By default it is shown
+only when stderr is a terminal (--progress forces it, --no-progress silences it). It never
+touches stdout, so --json stays one object.
 """
 
 from __future__ import annotations
@@ -19,9 +24,10 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import signal
 import sys
-import time
+import threading
 from pathlib import Path
 from types import FrameType
 from typing import Any
@@ -29,13 +35,7 @@ from typing import Any
 import numpy as np
 
 from maglev_hil import exitcodes
-from maglev_hil.config import (
-    DEFAULT_CONTROLLER,
-    DEFAULT_PLANT,
-    ConfigError,
-    load_controller,
-    load_plant,
-)
+from maglev_hil.config import ConfigError, load_controller, load_plant
 from maglev_hil.control import build_controller, build_estimator
 from maglev_hil.logging_sink import COLUMNS, FLAG_FRAME, MemorySink, Recorder, Sink, sink_for_path
 from maglev_hil.loop import DEFAULT_SPIN_NS, Controller, ControlLoop
@@ -57,22 +57,11 @@ CONTROLLER_INJECTIONS = ("controller-nan", "controller-blowup")
 
 
 def add_run_arguments(parser: argparse.ArgumentParser) -> argparse.ArgumentParser:
-    """The main job's options (the CLI wires them with no subcommand)."""
-    group = parser.add_argument_group("closed-loop run")
-    taken = parser._option_string_actions  # the CLI may already have added --plant etc.
-
-    class _Group:
-        def add_argument(self, *flags: str, **kw: Any) -> None:
-            if not any(f in taken for f in flags):
-                group.add_argument(*flags, **kw)
-
-    g = _Group()
+    """The main job's options. The caller (the CLI) adds --plant and --controller
+    (`cli.add_config_arguments`); `run_main` reads them as `args.plant`, `args.controller`."""
+    g = parser.add_argument_group("closed-loop run")
     g.add_argument("--transport", metavar="NAME",
                    help=f"the rig link: {', '.join(sorted(BACKENDS))}")
-    g.add_argument("--controller", metavar="FILE", type=Path, default=DEFAULT_CONTROLLER,
-                   help=f"controller YAML (default: {DEFAULT_CONTROLLER.name})")
-    g.add_argument("--plant", metavar="FILE", type=Path, default=DEFAULT_PLANT,
-                   help=f"plant YAML for the virtual rig (default: {DEFAULT_PLANT.name})")
     g.add_argument("--safety", metavar="FILE", type=Path, default=DEFAULT_SAFETY,
                    help="safety limits YAML (default: configs/safety/default.yaml)")
     g.add_argument("--duration", metavar="S", type=float, default=10.0,
@@ -136,31 +125,63 @@ def _err(msg: str) -> None:
 
 
 class _Progress:
-    """The live progress line, throttled to 5 Hz of wall time."""
+    """The live progress line, printed by its own daemon thread at most every 0.2 s.
 
-    def __init__(self, duration_s: float, tty: bool) -> None:
+    It reads the loop's latest stored values (plain attributes; a torn read only shows a
+    slightly inconsistent line) and the scheduler's counters; the loop never calls it.
+    """
+
+    INTERVAL_S = 0.2  # 5 Hz
+
+    def __init__(self, loop: ControlLoop, duration_s: float, tty: bool) -> None:
+        self.loop = loop
         self.duration_s = duration_s
         self.tty = tty
-        self.next_ns = 0
         self.shown = False
+        self._stop = threading.Event()
+        self._thread = threading.Thread(target=self._run, name="maglev-progress", daemon=True)
 
-    def __call__(self, loop: ControlLoop) -> None:
-        now = time.monotonic_ns()
-        if now < self.next_ns:
-            return
-        self.next_ns = now + 200_000_000
-        s = loop.scheduler
-        line = (f"t {loop.last_t_s:6.2f}/{self.duration_s:g} s  cycles {loop.cycle:7d}  "
-                f"misses {s.deadline_misses}  skipped {s.skipped_cycles}  "
-                f"x1 {loop.last_y * 1e3:+8.4f} mm  u {loop.last_u:+7.4f} V")
-        sys.stderr.write(("\r" + line) if self.tty else (line + "\n"))
-        sys.stderr.flush()
-        self.shown = True
+    def start(self) -> None:
+        self._thread.start()
+
+    @property
+    def thread_ids(self) -> tuple[int, ...]:
+        """The thread's kernel id (moved off the loop's CPU with the recorder's)."""
+        tid = self._thread.native_id
+        return () if tid is None else (tid,)
+
+    def _run(self) -> None:
+        last = -1
+        while not self._stop.wait(self.INTERVAL_S):
+            lp = self.loop
+            cycle = lp.cycle
+            if cycle == last:  # nothing new (before the first stored cycle, or stalled)
+                continue
+            last = cycle
+            s = lp.scheduler
+            line = (f"t {lp.last_t_s:6.2f}/{self.duration_s:g} s  cycles {cycle:7d}  "
+                    f"misses {s.deadline_misses}  skipped {s.skipped_cycles}  "
+                    f"x1 {lp.last_y * 1e3:+8.4f} mm  u {lp.last_u:+7.4f} V")
+            try:
+                sys.stderr.write(("\r" + line) if self.tty else (line + "\n"))
+                sys.stderr.flush()
+            except (OSError, ValueError):  # stderr closed or gone: stop showing progress
+                return
+            self.shown = True
 
     def end(self) -> None:
+        """Stop the thread (after its current line) and end the line on a terminal."""
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join()
         if self.shown and self.tty:
             sys.stderr.write("\n")
             sys.stderr.flush()
+
+
+#: At most this many slots per run (the timing record is preallocated per slot) and this rate.
+MAX_SLOTS = 1_000_000_000
+MAX_RATE_HZ = 1e6
 
 
 def _check_args(args: argparse.Namespace) -> str | None:
@@ -170,13 +191,28 @@ def _check_args(args: argparse.Namespace) -> str | None:
         return f"--duration: must be > 0, got {args.duration}"
     if not (args.rate_hz > 0.0 and math.isfinite(args.rate_hz)):
         return f"--rate-hz: must be > 0, got {args.rate_hz}"
+    if args.rate_hz > MAX_RATE_HZ:
+        return f"--rate-hz: at most {MAX_RATE_HZ:g} Hz, got {args.rate_hz:g}"
+    if args.duration * args.rate_hz > MAX_SLOTS:
+        return (f"--duration: {args.duration:g} s at {args.rate_hz:g} Hz is more than "
+                f"{MAX_SLOTS:.0e} cycles")
     if args.noise_std is not None and not (args.noise_std >= 0.0
                                            and math.isfinite(args.noise_std)):
         return f"--noise-std: must be >= 0, got {args.noise_std}"
+    if args.seed < 0:
+        return f"--seed: must be >= 0, got {args.seed}"
     if not 1 <= args.rt_priority <= 99:
         return f"--rt-priority: must be in 1..99, got {args.rt_priority}"
-    if not args.spin_us >= 0.0:
-        return f"--spin-us: must be >= 0, got {args.spin_us}"
+    if args.cpu is not None:
+        try:
+            allowed = sorted(os.sched_getaffinity(0))
+        except (AttributeError, OSError):  # no affinity API here: setup_realtime reports it
+            allowed = None
+        if allowed is not None and args.cpu not in allowed:
+            return (f"--cpu: CPU {args.cpu} is not in this process's CPU set "
+                    f"{{{', '.join(map(str, allowed))}}}")
+    if not (args.spin_us >= 0.0 and math.isfinite(args.spin_us)):
+        return f"--spin-us: must be a finite number >= 0, got {args.spin_us}"
     return None
 
 
@@ -268,11 +304,14 @@ def run_main(args: argparse.Namespace) -> int:
     supervisor = Supervisor(sc)
     tty = sys.stderr.isatty()
     show = tty if args.progress is None else args.progress
-    progress = _Progress(args.duration, tty) if show else None
+    # the loop stores its latest values 20 times a second of run time for the progress line
     loop = ControlLoop(transport, estimator, controller, supervisor, recorder, period_s,
                        n_slots, free_run=args.free_run, spin_ns=int(args.spin_us * 1e3),
-                       drive=not args.dry_run, progress=progress,
-                       progress_every=max(1, int(args.rate_hz / 5)))
+                       drive=not args.dry_run, status_every=max(1, int(args.rate_hz / 20)))
+    progress = _Progress(loop, args.duration, tty) if show else None
+    if progress is not None:
+        progress.start()  # like the writer thread: before the RT set-up, normal policy
+    helper_tids = recorder.thread_ids + (progress.thread_ids if progress is not None else ())
 
     def on_signal(signum: int, frame: FrameType | None) -> None:
         loop.request_stop(signal.Signals(signum).name)
@@ -282,7 +321,7 @@ def run_main(args: argparse.Namespace) -> int:
     old_switch = sys.getswitchinterval()
     try:
         if args.rt and not args.free_run:
-            rt = setup_realtime(args.rt_priority, args.cpu, helper_tids=recorder.thread_ids)
+            rt = setup_realtime(args.rt_priority, args.cpu, helper_tids=helper_tids)
         # a thread that wants the GIL waits at most this long for the loop to let it go,
         # and the loop as long for the writer
         sys.setswitchinterval(1e-4)
@@ -335,12 +374,16 @@ def run_main(args: argparse.Namespace) -> int:
         print(json.dumps(summary, allow_nan=False, default=_json_default))
     else:
         _print_summary(summary)
-    if log_error is not None:
-        _err(f"--log: {args.log}: {log_error}")
-        return exitcodes.BAD_INPUT
+    # a safety fault outranks a log that could not be written: both are reported (one line
+    # each), the status is the fault's
     if fault is not None:
         _err(fault.line())
+    if log_error is not None:
+        _err(f"--log: {args.log}: {log_error}")
+    if fault is not None:
         return exitcodes.SAFETY_FAULT
+    if log_error is not None:
+        return exitcodes.BAD_INPUT
     return exitcodes.OK
 
 
@@ -372,29 +415,3 @@ def _print_summary(s: dict[str, Any]) -> None:
           f"{t['skipped_cycles']})")
     faults = s["safety"]["faults"]
     print(f"  safety            {faults[0]['message'] if faults else 'no fault'}")
-
-
-class _OneLineParser(argparse.ArgumentParser):
-    """argparse whose usage errors are one line (exit 2), not usage + error."""
-
-    def error(self, message: str) -> None:  # type: ignore[override]
-        _err(message)
-        raise SystemExit(exitcodes.BAD_INPUT)
-
-
-def build_parser() -> argparse.ArgumentParser:
-    return add_run_arguments(_OneLineParser(
-        prog=PROG, description="Run the closed loop on a rig (the main job)."))
-
-
-def main(argv: list[str] | None = None) -> int:
-    """`python -m maglev_hil.run ...`: parse and run."""
-    try:
-        args = build_parser().parse_args(argv)
-    except SystemExit as exc:  # --help (0) or a usage error (2)
-        return int(exc.code or 0)
-    return run_main(args)
-
-
-if __name__ == "__main__":
-    raise SystemExit(main())

@@ -4,7 +4,10 @@ It sits between controller and transport and checks, every cycle:
 
 * the sensor frame: a fault the rig reports, NaN, the rig's sensor-valid bit, the sensor's
   range, a stuck value (the same reading for `stuck_frames` frames), the frame's age (a frame
-  older than max_frame_age_s is not used: a host stall is not a sensor fault by itself);
+  older than max_frame_age_s by the host clock is not used: a host stall is not a sensor fault
+  by itself). The age check is for real time only: in free-run the plant's clock, not the
+  host's, is what counts, so the loop turns it off (`check_frame_age = False`) and a host
+  pause can never change what the run computes;
 * the sensor timeout: `timeout_frames` consecutive cycles without a fresh frame (missing or
   stale);
 * the position envelope |x1| <= x1_max_m on the measured position;
@@ -138,6 +141,17 @@ class Supervisor:
         self._stuck_value = float("nan")
         self._stuck_count = 0
         self._age_ns = int(cfg.max_frame_age_s * 1e9)
+        self._check_age = True
+
+    @property
+    def check_frame_age(self) -> bool:
+        """Whether frames older than max_frame_age_s (host clock) are refused; off in
+        free-run, where host time means nothing to the plant."""
+        return self._check_age
+
+    @check_frame_age.setter
+    def check_frame_age(self, on: bool) -> None:
+        self._check_age = bool(on)
 
     # -- state ---------------------------------------------------------------------------------
     @property
@@ -175,7 +189,7 @@ class Supervisor:
         elif not -c.sensor_range_m <= y <= c.sensor_range_m:
             self.trip(FaultKind.SENSOR_RANGE, cycle, t_s,
                       f"sensor reading {y:.6g} m outside its range +-{c.sensor_range_m:g} m")
-        elif now_ns - frame.rx_ns > self._age_ns:
+        elif self._check_age and now_ns - frame.rx_ns > self._age_ns:
             # too old to act on (the host stalled after receiving it): not used, and it
             # counts toward the sensor timeout like a missing frame; one stall is not a fault
             self.stale_frames += 1

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import contextlib
 import io
 import json
@@ -10,7 +11,17 @@ from typing import Any
 
 import numpy as np
 
-from maglev_hil.run import build_parser, run_main
+from maglev_hil.config import DEFAULT_CONTROLLER, DEFAULT_PLANT
+from maglev_hil.run import add_run_arguments, run_main
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The main job's options as the CLI wires them: --plant and --controller (which
+    `maglev_hil.cli` adds; nothing but `maglev_hil.__main__` imports cli) plus run's own."""
+    p = argparse.ArgumentParser(prog="maglev-hil")
+    p.add_argument("--plant", type=Path, default=DEFAULT_PLANT)
+    p.add_argument("--controller", type=Path, default=DEFAULT_CONTROLLER)
+    return add_run_arguments(p)
 
 
 def run_job(argv: list[str]) -> tuple[int, str, str]:

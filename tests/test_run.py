@@ -45,7 +45,7 @@ def test_real_time_default_run_agrees_with_the_simulators_spread(plant_cfg):
     """The real main job (console script, real time, default controller): 2 s here to keep
     the suite fast; every slot is run or skipped, and the metrics fall in the spread of
     seeded simulator runs (the same controller, noise and seed 0)."""
-    proc = subprocess.run([sys.executable, "-m", "maglev_hil.run", "--transport", "virtual",
+    proc = subprocess.run([sys.executable, "-m", "maglev_hil", "--transport", "virtual",
                            "--duration", "2", "--json"], capture_output=True, text=True,
                           timeout=60)
     assert proc.returncode == exitcodes.OK, proc.stderr
@@ -95,7 +95,7 @@ def test_bad_config_names_file_and_key(tmp_path: Path):
     assert str(bad) in line and "gains.k2" in line
 
 
-@pytest.mark.parametrize("entry", [[sys.executable, "-m", "maglev_hil.run"], ["maglev-hil"]])
+@pytest.mark.parametrize("entry", [[sys.executable, "-m", "maglev_hil"], ["maglev-hil"]])
 @pytest.mark.parametrize("argv", [["--transport", "virtual", "--duration"],
                                   ["--transport", "bogus"],
                                   ["--transport", "virtual", "--safety", "/nope.yaml"]])

@@ -156,7 +156,7 @@ def test_signal_mid_run_stops_cleanly(tmp_path: Path, sig: signal.Signals):
     """The real CLI in a subprocess: safe command, log written and closed, exit 0."""
     log_path = tmp_path / "run.npz"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "maglev_hil.run", "--transport", "virtual", "--duration", "20",
+        [sys.executable, "-m", "maglev_hil", "--transport", "virtual", "--duration", "20",
          "--json", "--progress", "--log", str(log_path)],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         env={**os.environ, "PYTHONUNBUFFERED": "1"})

@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Benchmark: the full control loop on the virtual transport against cyclictest, in one run.
 
-For each controller, runs the real main job (`python -m maglev_hil.run --transport virtual`,
+For each controller, runs the real main job (`python -m maglev_hil --transport virtual`,
 real time, SCHED_FIFO at --priority, pinned to --cpu) for N cycles, then cyclictest (Debian's
 rt-tests) with the same period, priority and CPU for N loops. Prints both distributions, their
 ratio, the loop's compute time, and deadline misses against cyclictest's overruns (latency
@@ -48,7 +48,7 @@ def run_loop(controller: Path, cycles: int, period_us: int, priority: int,
     """The main job for `cycles` periods: its JSON summary and its raw timing arrays."""
     with tempfile.TemporaryDirectory() as tmp:
         log = Path(tmp) / "loop.npz"
-        cmd = [sys.executable, "-m", "maglev_hil.run", "--transport", "virtual",
+        cmd = [sys.executable, "-m", "maglev_hil", "--transport", "virtual",
                "--controller", str(controller), "--duration", f"{cycles * period_us / 1e6}",
                "--rate-hz", f"{1e6 / period_us}", "--rt", "--rt-priority", str(priority),
                "--cpu", str(cpu), "--json", "--no-progress", "--log", str(log)]

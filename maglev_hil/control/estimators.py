@@ -9,8 +9,10 @@ where the finite-time controller's accuracy is won or lost, so two are offered:
   acceleration-bias state that absorbs model error (an unknown theta, as in (1)). The gain is
   computed once at construction, so each sample costs a handful of float operations.
 
-Both implement `update(y, u_prev) -> (x1_hat, x2_hat)`: the new measurement and the input that
-was held since the previous sample; both run on plain floats with no allocation per sample.
+Both implement `update(y, u_prev, steps=1) -> (x1_hat, x2_hat)`: the new measurement, the
+input that was held since the previous estimate, and the number of periods since then (more
+than one after a skipped cycle or a missing or refused frame: the plant ran on meanwhile);
+both run on plain floats with no allocation per sample.
 """
 
 from __future__ import annotations
@@ -27,9 +29,9 @@ from maglev_hil.plant import PlantParams, input_gain_at
 class Estimator(Protocol):
     def reset(self, y_m: float) -> None: ...
 
-    def update(self, y_m: float, u_prev: float) -> tuple[float, float]: ...
+    def update(self, y_m: float, u_prev: float, steps: int = 1) -> tuple[float, float]: ...
 
-    def step(self, y_m, u_prev): ...
+    def step(self, y_m, u_prev, steps: int = 1): ...
 
 
 class DirtyDerivative:
@@ -49,15 +51,22 @@ class DirtyDerivative:
         self.y_prev = y_m
         self.x2 = 0.0 * y_m
 
-    def update(self, y_m: float, u_prev: float) -> tuple[float, float]:
+    def update(self, y_m: float, u_prev: float, steps: int = 1) -> tuple[float, float]:
         if self.y_prev != self.y_prev:  # first sample: no difference yet
             self.reset(y_m)
             return y_m, 0.0
-        return self.step(y_m, u_prev)
+        return self.step(y_m, u_prev, steps)
 
-    def step(self, y_m, u_prev):
-        """One sample after the first; arithmetic only, so it runs on arrays of runs too."""
-        self.x2 = self._c * self.x2 + self._k * (y_m - self.y_prev)
+    def step(self, y_m, u_prev, steps: int = 1):
+        """One sample after the first; arithmetic only, so it runs on arrays of runs too.
+
+        `steps` periods since the previous sample: the difference is taken over steps*T
+        (backward Euler over that interval)."""
+        if steps == 1:
+            self.x2 = self._c * self.x2 + self._k * (y_m - self.y_prev)
+        else:
+            h = steps * self.period_s
+            self.x2 = (self.tau_s * self.x2 + (y_m - self.y_prev)) / (self.tau_s + h)
         self.y_prev = y_m
         return y_m, self.x2
 
@@ -112,19 +121,26 @@ class KalmanEstimator:
     def reset(self, y_m: float) -> None:
         self.x1, self.x2, self.d = y_m, 0.0 * y_m, 0.0 * y_m
 
-    def update(self, y_m: float, u_prev: float) -> tuple[float, float]:
+    def update(self, y_m: float, u_prev: float, steps: int = 1) -> tuple[float, float]:
         if self.x1 != self.x1:
             self.reset(y_m)
             # the disc starts at rest on the rig; the hold of the first period is not known
             return y_m, 0.0
-        return self.step(y_m, u_prev)
+        return self.step(y_m, u_prev, steps)
 
-    def step(self, y_m, u_prev):
-        """One sample after the first; arithmetic only, so it runs on arrays of runs too."""
+    def step(self, y_m, u_prev, steps: int = 1):
+        """One sample after the first; arithmetic only, so it runs on arrays of runs too.
+
+        `steps` periods since the previous sample: the prediction is repeated that many times
+        (u_prev held throughout, l(x1) at each predicted position), then one correction."""
         pr, p = self._pr, self.plant
-        acc = input_gain_at(self.x1, p) * u_prev - p.g0_mps2 + self.d
-        x1 = self.x1 + pr.phi * self.x2 + pr.psi * acc
-        x2 = pr.decay * self.x2 + pr.phi * acc
+        x1, x2 = self.x1, self.x2
+        if steps != 1:
+            for _ in range(steps - 1):
+                acc = input_gain_at(x1, p) * u_prev - p.g0_mps2 + self.d
+                x1, x2 = x1 + pr.phi * x2 + pr.psi * acc, pr.decay * x2 + pr.phi * acc
+        acc = input_gain_at(x1, p) * u_prev - p.g0_mps2 + self.d
+        x1, x2 = x1 + pr.phi * x2 + pr.psi * acc, pr.decay * x2 + pr.phi * acc
         innov = y_m - x1
         k1, k2, k3 = self.gain
         self.x1 = x1 + k1 * innov

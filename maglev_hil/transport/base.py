@@ -213,15 +213,17 @@ class Transport(ABC):
         self.close()
 
     # -- the cycle ---------------------------------------------------------------------------
-    def read(self, deadline_ns: int) -> SensorFrame | None:
+    def read(self, deadline_ns: int, now_ns: int = 0) -> SensorFrame | None:
         """The newest sensor frame received by `deadline_ns` (time.monotonic_ns), or None.
 
-        A frame the loop has already seen (same seq) counts as missing, so a backend that
-        re-delivers its last frame cannot hide a silent rig.
+        `now_ns`: the caller's own clock reading taken right before the call (the loop's wake
+        time), so a backend that needs "now" (the virtual rig) need not read the clock again;
+        0: the backend reads it. A frame the loop has already seen (same seq) counts as
+        missing, so a backend that re-delivers its last frame cannot hide a silent rig.
         """
         if not self._is_open:
             raise TransportClosedError(f"{self.name}: read on a closed transport")
-        frame = self._read_internal(deadline_ns)
+        frame = self._read_internal(deadline_ns, now_ns)
         st = self.stats
         if frame is None or frame.seq == self._last_seq:
             st.missing_frames += 1
@@ -276,8 +278,9 @@ class Transport(ABC):
         """Disarm the rig (best effort; must not raise on a dead link)."""
 
     @abstractmethod
-    def _read_internal(self, deadline_ns: int) -> SensorFrame | None:
-        """The newest frame by the deadline (drop older ones, counting them), or None."""
+    def _read_internal(self, deadline_ns: int, now_ns: int) -> SensorFrame | None:
+        """The newest frame by the deadline (drop older ones, counting them), or None;
+        `now_ns` is the caller's current monotonic time, or 0 when it has none."""
 
     @abstractmethod
     def _write(self, cmd: CoilCommand) -> None:

@@ -14,7 +14,8 @@ the cold first cycle). The split is done lazily at the next read, which keeps th
 cost out of the write (and out of the loop's compute time).
 
 The rig side is modelled too: a support the disc rests on (it cannot fall below its initial
-position), the driver's voltage bounds, 0 V unless armed and enabled, and fault injection for
+position, or below the set point x1 = 0 if it starts above it: the floor is at
+min(x0[0], 0)), the driver's voltage bounds, 0 V unless armed and enabled, and fault injection for
 tests and commissioning drills (``inject``: ``kind@frame``, see `INJECTIONS`).
 """
 
@@ -88,7 +89,9 @@ class VirtualTransport(Transport):
         self.model_latency = model_latency
         self.inject = dict(inject or {})
         self.sensor = SimulatedSensor(plant.sensor, seed, noise_std_m)
-        self.floor_x1_m = plant.x0[0]  # the disc rests on its support at the initial position
+        # the support the disc rests on: at its initial position, but never above the set
+        # point (a plant config starting the disc above x1 = 0 must not put the floor there)
+        self.floor_x1_m = min(plant.x0[0], 0.0)
         self.x1, self.x2 = plant.x0
         self.t_s = 0.0
         self.u = 0.0  # voltage the driver applies now
@@ -145,9 +148,9 @@ class VirtualTransport(Transport):
     def _close(self) -> None:
         self._armed = False
 
-    def _read_internal(self, deadline_ns: int) -> SensorFrame | None:
+    def _read_internal(self, deadline_ns: int, now_ns: int) -> SensorFrame | None:
         k = self._frame
-        now = time.monotonic_ns()
+        now = now_ns or time.monotonic_ns()  # the loop passes its wake time: the sample instant
         if k > 0:
             if self.free_run:
                 self._step(self.period_s, self.u, DEFAULT_SUBSTEPS)
