@@ -7,11 +7,13 @@ import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
-from loop_helpers import run_job, run_json
+from loop_helpers import load_log, run_job, run_json
 
 from maglev_hil import exitcodes
 from maglev_hil.config import CONFIG_DIR, DEFAULT_CONTROLLER, load_controller
+from maglev_hil.logging_sink import FLAG_FINAL, FLAG_FRAME
 from maglev_hil.metrics import compute_metrics
 from maglev_hil.sim import RunSpec, simulate
 
@@ -41,28 +43,46 @@ def test_free_run_json_matches_the_simulator(plant_cfg, name):
     assert abs(m["mean_residual_m"] - ref["mean_residual_m"]) < 1e-8
 
 
-def test_real_time_default_run_agrees_with_the_simulators_spread(plant_cfg):
-    """The real main job (console script, real time, default controller): 2 s here to keep
+def test_real_time_default_run_agrees_with_the_simulators_spread(plant_cfg, tmp_path: Path):
+    """The real main job (console entry, real time, default controller): 2 s here to keep
     the suite fast; every slot is run or skipped, and the metrics fall in the spread of
     seeded simulator runs (the same controller, noise and seed 0)."""
+    log_path = tmp_path / "rt.npz"
     proc = subprocess.run([sys.executable, "-m", "maglev_hil", "--transport", "virtual",
-                           "--duration", "2", "--json"], capture_output=True, text=True,
-                          timeout=60)
+                           "--duration", "2", "--json", "--log", str(log_path)],
+                          capture_output=True, text=True, timeout=60)
     assert proc.returncode == exitcodes.OK, proc.stderr
     out = json.loads(proc.stdout)
     t = out["timing"]
-    assert t["cycles"] + t["skipped_cycles"] == 2000
+    assert t["cycles"] + t["skipped_cycles"] == 2000 and out["run"]["slots"] == 2000
     assert t["period_error_us"]["p50"] is not None
+    log = load_log(log_path)
+    cyc = log["flags"] != FLAG_FINAL
+    slots, flags = log["slot"][cyc], log["flags"][cyc]
+    assert slots.size == t["cycles"] == log["timing_skipped"].size
+    # slots the host disturbed in the transient (the first 0.2 s; the loop settles in
+    # ~45 ms): skipped, or run without a usable frame (a stale one, the command held)
+    early = slots <= 200
+    disturbed = int(log["timing_skipped"][early].sum() + np.sum(flags[early] != FLAG_FRAME))
     cc = load_controller(DEFAULT_CONTROLLER)
     ref = [compute_metrics(r.t, r.x1, r.y, r.f_u) for r in
            (simulate(plant_cfg, cc, RunSpec(duration_s=2.0, seed=s)) for s in range(3))]
     m = out["metrics"]
-    # commands act from the sample they answer, as in the simulator: the transient is the
-    # same up to the rig clock's microsecond jitter (and a skipped slot, if the host stalls)
     settle = [r.settling_time_s for r in ref]
-    assert min(settle) - 0.0011 <= m["settling_time_s"] <= max(settle) + 0.0011
     energy = [r.energy_j for r in ref]
-    assert min(energy) * 0.97 <= m["energy_j"] <= max(energy) * 1.03
+    if disturbed == 0:
+        # commands act from the sample they answer, as in the simulator: the transient is
+        # the same up to the rig clock's microsecond jitter
+        assert min(settle) - 0.0011 <= m["settling_time_s"] <= max(settle) + 0.0011
+        assert min(energy) * 0.97 <= m["energy_j"] <= max(energy) * 1.03
+    else:
+        # a loaded host stalled the loop during the transient: the plant ran on under the
+        # held voltage, which shifts the transient by up to about the stall (measured with
+        # forced stalls of 3-20 ms: settling +0..11 ms, energy +0.3..0.6 %). So: 10 ms plus
+        # the disturbed slots, and 5 % on the energy.
+        tol = 0.010 + disturbed * 1e-3
+        assert min(settle) - tol <= m["settling_time_s"] <= max(settle) + tol, disturbed
+        assert min(energy) * 0.95 <= m["energy_j"] <= max(energy) * 1.05, disturbed
     assert out["metrics"]["final_abs_x1_m"] < 1e-4
 
 
@@ -81,6 +101,13 @@ def _one_line_error(rc: int, err: str) -> str:
     (["--transport", "virtual", "--duration", "-1"], "--duration"),
     (["--transport", "virtual", "--inject", "melt@3"], "bad injection"),
     (["--transport", "virtual", "--log", "/tmp/x.txt"], ".npz or .csv"),
+    (["--transport", "virtual", "--spin-us", "inf"], "--spin-us"),
+    (["--transport", "virtual", "--spin-us", "nan"], "--spin-us"),
+    (["--transport", "virtual", "--duration", "1e300"], "--duration"),
+    (["--transport", "virtual", "--rate-hz", "1e12"], "--rate-hz"),
+    (["--transport", "virtual", "--cpu", "99"], "--cpu: CPU 99 is not in"),
+    (["--transport", "virtual", "--cpu", "-1"], "--cpu: CPU -1 is not in"),
+    (["--transport", "virtual", "--seed", "-1"], "--seed"),
 ])
 def test_usage_errors_are_one_line(argv, words):
     rc, out, err = run_job(argv)
@@ -113,3 +140,31 @@ def test_human_summary_and_csv_log(tmp_path: Path):
     assert "settling time" in out and "compute [us]" in out and "no fault" in out
     lines = log.read_text().splitlines()
     assert lines[0].startswith("cycle,slot,t_s") and len(lines) == 1 + 500 + 1
+
+
+def test_a_fault_outranks_a_log_that_cannot_be_written(tmp_path: Path):
+    """The run faults and then its log cannot be written: exit 3 (the fault), and both are
+    reported, one line each."""
+    log = tmp_path / "run.npz"
+    (tmp_path / "run.npz.part").mkdir()  # the log's temporary file cannot be created
+    rc, out, err = run_job(["--transport", "virtual", "--free-run", "--duration", "1",
+                            "--inject", "knock@100", "--log", str(log), "--json"])
+    assert rc == exitcodes.SAFETY_FAULT
+    lines = err.strip().splitlines()
+    assert len(lines) == 2 and "Traceback" not in err
+    assert "safety fault at cycle 100 " in lines[0] and lines[1].startswith(
+        f"maglev-hil: error: --log: {log}")
+    assert json.loads(out)["safety"]["faults"][0]["kind"] == "envelope"
+
+
+def test_progress_line_is_throttled_and_ends_cleanly():
+    """--progress on a pipe: lines at most 5 Hz from the progress thread (a 1 s run: a few,
+    not one per 200 cycles of a fast free-run), each a full line; nothing on stdout."""
+    proc = subprocess.run([sys.executable, "-m", "maglev_hil", "--transport", "virtual",
+                           "--duration", "1", "--progress", "--no-rt"], capture_output=True,
+                          text=True, timeout=60)
+    assert proc.returncode == exitcodes.OK, proc.stderr
+    lines = [ln for ln in proc.stderr.splitlines() if "cycles" in ln]
+    assert 1 <= len(lines) <= 6  # 1 s of run time at <= 5 Hz (+ thread start-up slack)
+    assert all(ln.startswith("t ") and ln.endswith(" V") for ln in lines)
+    assert proc.stderr.endswith("\n") and "settling time" in proc.stdout

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 
@@ -138,15 +139,31 @@ def test_when_a_command_takes_effect(plant_cfg, model_latency):
     t.open()
     t.arm()
     f0 = t.read(0)
-    time.sleep(0.003)  # a slow host: 3 ms between the sample and the command
-    t.write(make_command(f0.seq, 0.05, True))
+    time.sleep(0.010)  # a slow host: >= 10 ms between the sample and the command
+    t.write(make_command(f0.seq, 0.02, True))
     time.sleep(0.001)
     t.read(0)
-    # 0.05 V at x0 accelerates at ~82 m/s^2: >= 4 ms of it (held from the sample) moves the
-    # disc >= 650 um; 1 ms of it (from the write; a late wake-up adds a little) ~41 um
+    # From rest at x0 under 0.02 V the disc moves (plant.advance, measured) 14 um in 1 ms,
+    # 835 um in 8 ms, 1.53 mm in 11 ms, and only further with time. Held from the sample it
+    # acts >= 11 ms: > 1.53 mm. From the write it acts 1 ms plus the sleep's overrun: under
+    # 1 mm as long as that overrun stays below ~8 ms. A sleep is never short, so the
+    # threshold of 1 mm separates the two with ~8 ms of slack for a loaded host.
     moved = t.x1 - plant_cfg.x0[0]
     if model_latency:
-        assert 0.0 < moved < 400e-6
+        assert 0.0 < moved < 1e-3
     else:
-        assert moved > 650e-6
+        assert moved > 1e-3
     t.close()
+
+
+def test_the_support_is_never_above_the_set_point(plant_cfg):
+    """A plant config starting the disc above x1 = 0 puts the floor at 0, not at x0: the
+    unpowered disc falls to the set point's height and rests there."""
+    above = dataclasses.replace(plant_cfg, x0=(2e-3, 0.0))
+    with _virtual(above, free_run=True) as t:
+        assert t.floor_x1_m == 0.0
+        for _ in range(200):
+            t.read(0)
+        assert t.x1 == 0.0 and t.x2 == 0.0
+    with _virtual(plant_cfg, free_run=True) as t:  # below the set point: the floor is x0
+        assert t.floor_x1_m == plant_cfg.x0[0] < 0.0
