@@ -52,9 +52,14 @@ class DirtyDerivative:
         self.x2 = 0.0 * y_m
 
     def update(self, y_m: float, u_prev: float, steps: int = 1) -> tuple[float, float]:
-        if self.y_prev != self.y_prev:  # first sample: no difference yet
+        y_prev = self.y_prev
+        if y_prev != y_prev:  # first sample: no difference yet
             self.reset(y_m)
             return y_m, 0.0
+        if steps == 1:  # the per-cycle case, inlined: step()'s arithmetic exactly
+            self.x2 = x2 = self._c * self.x2 + self._k * (y_m - y_prev)
+            self.y_prev = y_m
+            return y_m, x2
         return self.step(y_m, u_prev, steps)
 
     def step(self, y_m, u_prev, steps: int = 1):
@@ -108,6 +113,7 @@ class KalmanEstimator:
             raise ValueError("period_s must be positive")
         self.plant = plant
         self._pr = pr = Predictor.for_period(period_s, plant.mu)
+        self._coef = (pr.phi, pr.psi, pr.decay, plant.g0_mps2)  # one load in the hot path
         a = np.array([[1.0, pr.phi, pr.psi], [0.0, pr.decay, pr.phi], [0.0, 0.0, 1.0]])
         g = np.array([pr.psi, pr.phi, 0.0])
         q = np.outer(g, g) * accel_std**2 + np.diag([0.0, 0.0, bias_std**2])
@@ -133,14 +139,15 @@ class KalmanEstimator:
 
         `steps` periods since the previous sample: the prediction is repeated that many times
         (u_prev held throughout, l(x1) at each predicted position), then one correction."""
-        pr, p = self._pr, self.plant
+        phi, psi, decay, g0 = self._coef
+        p = self.plant
         x1, x2 = self.x1, self.x2
         if steps != 1:
             for _ in range(steps - 1):
-                acc = input_gain_at(x1, p) * u_prev - p.g0_mps2 + self.d
-                x1, x2 = x1 + pr.phi * x2 + pr.psi * acc, pr.decay * x2 + pr.phi * acc
-        acc = input_gain_at(x1, p) * u_prev - p.g0_mps2 + self.d
-        x1, x2 = x1 + pr.phi * x2 + pr.psi * acc, pr.decay * x2 + pr.phi * acc
+                acc = input_gain_at(x1, p) * u_prev - g0 + self.d
+                x1, x2 = x1 + phi * x2 + psi * acc, decay * x2 + phi * acc
+        acc = input_gain_at(x1, p) * u_prev - g0 + self.d
+        x1, x2 = x1 + phi * x2 + psi * acc, decay * x2 + phi * acc
         innov = y_m - x1
         k1, k2, k3 = self.gain
         self.x1 = x1 + k1 * innov
