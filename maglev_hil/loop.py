@@ -4,12 +4,17 @@ Scheduler: absolute deadlines D_k = D_0 + k*T on time.monotonic_ns (no drift), a
 (time.sleep until `spin_ns` before the deadline, then spin on the clock), and ros2_control's
 overrun policy: when a cycle finishes after the next deadline, the slots whose deadlines
 have passed are skipped and counted (one deadline miss, n skipped cycles); the loop resumes at
-the next future deadline, never with a burst of catch-up cycles. In free-run mode there is no
-waiting at all: one cycle per period of plant time, as fast as the CPU allows.
+the next future deadline, never with a burst of catch-up cycles. Skips stop at the end of the run:
+an overrun past the last slot counts only the slots up to it and the loop ends at once (the
+safe command is not held back), so cycles + skipped cycles == slots exactly. In free-run mode
+there is no waiting at all: one cycle per period of plant time, as fast as the CPU allows, and
+host time has no say in what is computed (the supervisor's frame-age check is off).
 
 The cycle, in order: read the newest sensor frame (bounded by half a period), validate it
-(safety), estimate, control, limit (safety), write the command, hand the record to the
-recorder, store the timing. Only plain floats and preallocated arrays written by index; no
+(safety), estimate (told the periods since the last frame it estimated on: more than one after
+skipped slots or missing / stale frames), control, limit (safety), write the command, hand the
+record to the recorder, store the timing. A frame that is not used (stale) is logged without
+FLAG_FRAME. Only plain floats and preallocated arrays written by index; no
 disk, no viewer, no logging calls, no growing containers.
 
 Timing per executed cycle (int64 ns, preallocated): wake latency (wake - deadline), the

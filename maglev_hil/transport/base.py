@@ -4,7 +4,7 @@ Modelled on python-can's ``BusABC``: the public methods own the state checks, th
 ``close()``, the context manager and the link statistics; a backend overrides only the
 underscored hooks (``_open``, ``_arm``, ``_disarm``, ``_read_internal``, ``_write``,
 ``_close``). The loop sees typed messages (`SensorFrame`, `CoilCommand`), never bytes, so a
-serial or CAN backend only has to decode into the same dataclasses.
+serial or CAN backend only has to decode into the same types.
 
 Lifecycle (ros2_control's INACTIVE/ACTIVE split): ``open()`` connects and returns the rig's
 `RigInfo` (protocol version, status); sensor frames can be read from then on. ``arm()`` lets
@@ -17,7 +17,7 @@ from __future__ import annotations
 import time
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, NamedTuple
 
 #: The protocol version this host speaks; ``open()`` refuses a rig reporting another major.
 PROTOCOL_VERSION = 1
@@ -72,12 +72,13 @@ class SensorFrame:
         return bool(self.status & STATUS_UPPER_VALID)
 
 
-@dataclass(frozen=True, slots=True)
-class CoilCommand:
+class CoilCommand(NamedTuple):
     """One command to the rig: answers the sensor frame `seq`; volts on both coils.
 
     The paper's controllers drive the upper coil only (lower_v = 0). enable=False makes the
-    rig drive 0 V whatever the voltages say.
+    rig drive 0 V whatever the voltages say. A NamedTuple (immutable, like the frozen
+    dataclass it replaced) because one is built every cycle: 0.27 us against 0.54 us, and the
+    free-run loop's compute p50 dropped by ~0.2 us with it (measured, P-PI (14)).
     """
 
     seq: int
