@@ -415,3 +415,9 @@ def _print_summary(s: dict[str, Any]) -> None:
           f"{t['skipped_cycles']})")
     faults = s["safety"]["faults"]
     print(f"  safety            {faults[0]['message'] if faults else 'no fault'}")
+
+
+if __name__ == "__main__":  # the entry point is maglev_hil.cli; say so instead of doing nothing
+    print(f"{PROG}: error: run the main job as `python -m maglev_hil` or `{PROG}`",
+          file=sys.stderr)
+    raise SystemExit(exitcodes.BAD_INPUT)
