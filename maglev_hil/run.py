@@ -179,8 +179,9 @@ class _Progress:
             sys.stderr.flush()
 
 
-#: At most this many slots per run (the timing record is preallocated per slot) and this rate.
-MAX_SLOTS = 1_000_000_000
+#: At most this many slots per run: the timing record is preallocated per slot (36 bytes each,
+#: locked in memory under --rt), so 1e7 slots (2.8 h at 1 kHz) cost 360 MB.
+MAX_SLOTS = 10_000_000
 MAX_RATE_HZ = 1e6
 
 
@@ -195,7 +196,7 @@ def _check_args(args: argparse.Namespace) -> str | None:
         return f"--rate-hz: at most {MAX_RATE_HZ:g} Hz, got {args.rate_hz:g}"
     if args.duration * args.rate_hz > MAX_SLOTS:
         return (f"--duration: {args.duration:g} s at {args.rate_hz:g} Hz is more than "
-                f"{MAX_SLOTS:.0e} cycles")
+                f"{MAX_SLOTS:,} cycles (split a longer run into several)")
     if args.noise_std is not None and not (args.noise_std >= 0.0
                                            and math.isfinite(args.noise_std)):
         return f"--noise-std: must be >= 0, got {args.noise_std}"
