@@ -19,8 +19,10 @@ from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 from typing import Any, NamedTuple
 
+from firmware_protocol import PROTOCOL_VERSION_MAJOR, SensorStatus
+
 #: The protocol version this host speaks; ``open()`` refuses a rig reporting another major.
-PROTOCOL_VERSION = 1
+PROTOCOL_VERSION = PROTOCOL_VERSION_MAJOR
 
 
 class TransportError(RuntimeError):
@@ -31,11 +33,11 @@ class TransportClosedError(TransportError):
     """A read or write on a transport that is not open."""
 
 
-# -- status bits, mirroring firmware_protocol's SensorFrame.status ------------------------------
-STATUS_ARMED = 0x01
-STATUS_FAULTED = 0x02
-STATUS_UPPER_VALID = 0x04  # the sensor the paper's controllers use (x1_m)
-STATUS_LOWER_VALID = 0x08
+# -- status bits: the wire format's (firmware_protocol SensorFrame.status), as plain ints -------
+STATUS_ARMED = int(SensorStatus.ARMED)
+STATUS_FAULTED = int(SensorStatus.FAULTED)
+STATUS_UPPER_VALID = int(SensorStatus.UPPER_VALID)  # the sensor the controllers use (x1_m)
+STATUS_LOWER_VALID = int(SensorStatus.LOWER_VALID)
 
 
 @dataclass(slots=True)
