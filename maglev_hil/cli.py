@@ -48,24 +48,23 @@ class _Parser(argparse.ArgumentParser):
         raise SystemExit(exitcodes.BAD_INPUT)
 
 
-def _positive_float(text: str) -> float:
+def _finite_float(text: str, ok, requirement: str) -> float:
+    """A finite float that satisfies `ok`, else argparse's one-line error."""
     try:
         v = float(text)
     except ValueError:
         raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not (v > 0.0 and math.isfinite(v)):
-        raise argparse.ArgumentTypeError(f"must be a positive number, got {text!r}")
+    if not (math.isfinite(v) and ok(v)):
+        raise argparse.ArgumentTypeError(f"{requirement}, got {text!r}")
     return v
+
+
+def _positive_float(text: str) -> float:
+    return _finite_float(text, lambda v: v > 0.0, "must be a positive number")
 
 
 def _non_negative_float(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not (v >= 0.0 and math.isfinite(v)):
-        raise argparse.ArgumentTypeError(f"must be >= 0, got {text!r}")
-    return v
+    return _finite_float(text, lambda v: v >= 0.0, "must be >= 0")
 
 
 def _seed(text: str) -> int:
