@@ -3,12 +3,15 @@
 Scheduler: absolute deadlines D_k = D_0 + k*T on time.monotonic_ns (no drift), a hybrid wait
 (time.sleep until `spin_ns` before the deadline, then spin on the clock), and ros2_control's
 overrun policy: when a cycle finishes after the next deadline, the slots whose deadlines
-have passed are skipped and counted (one deadline miss, n skipped cycles); the loop resumes at
-the next future deadline, never with a burst of catch-up cycles. Skips stop at the end of the run:
-an overrun past the last slot counts only the slots up to it and the loop ends at once (the
-safe command is not held back), so cycles + skipped cycles == slots exactly. In free-run mode
-there is no waiting at all: one cycle per period of plant time, as fast as the CPU allows, and
-host time has no say in what is computed (the supervisor's frame-age check is off).
+have passed are skipped and counted (n skipped cycles); the loop resumes at the next future
+deadline, never with a burst of catch-up cycles. A deadline miss is one such event: a wake-up
+later than one period after its deadline, or a cycle that ran past the next deadline (the
+skips that follow a late wake-up are the same event, not a second miss). Skips stop at the
+end of the run: an overrun past the last slot counts only the slots up to it and the loop
+ends at once (the safe command is not held back), so cycles + skipped cycles == slots
+exactly. In free-run mode there is no waiting at all: one cycle per period of plant time, as
+fast as the CPU allows, and host time has no say in what is computed (the supervisor's
+frame-age check is off).
 
 The cycle, in three phases: read the newest sensor sample (bounded by half a period);
 update: validate it (safety), estimate (told the periods since the last sample it estimated
@@ -78,6 +81,7 @@ class Scheduler:
         self.deadline = 0  # the deadline of the next cycle
         self.deadline_misses = 0
         self.skipped_cycles = 0
+        self._late = False  # the last wake-up was a miss already (its overrun is the same)
 
     def start(self, t0_ns: int | None = None) -> None:
         """The first deadline: one period from now (or t0_ns)."""
@@ -105,16 +109,17 @@ class Scheduler:
         skipped = 0
         if now > d:
             skipped = -(-(now - d) // t)  # ceil
+            if not self._late:
+                self.deadline_misses += 1
             if end_slot is not None:
                 end = self.t0 + end_slot * t
                 if d + skipped * t >= end:  # the overrun ran into the end of the run
                     skipped = max(0, (end - d) // t)
-                    self.deadline_misses += 1
                     self.skipped_cycles += skipped
                     self.deadline = end
+                    self._late = False
                     return now, end, skipped
             d += skipped * t
-            self.deadline_misses += 1
             self.skipped_cycles += skipped
         remaining = d - now
         if remaining > self.spin_ns:
@@ -122,6 +127,9 @@ class Scheduler:
         now = clock()
         while now < d:
             now = clock()
+        self._late = now - d > t
+        if self._late:  # woke more than a period late: a miss, whatever follows
+            self.deadline_misses += 1
         self.deadline = d + t
         return now, d, skipped
 
@@ -312,6 +320,7 @@ class ControlLoop:
                 y, x1h, x2h, u_ctrl, u_cmd, flags = update(sample, k, slot, skipped, t_in)
                 enable = write(u_cmd)
                 t_end = clock()
+                sup.last_command_ns = t_end
                 x = truth()
                 x1t, x2t = x if x is not None else (math.nan, math.nan)
                 fault = sup.fault

@@ -54,6 +54,7 @@ from firmware_protocol import (
     WATCHDOG_DEFAULT_MS,
     CoilCommand,
 )
+from maglev_hil import rig_faults
 from maglev_hil.config import (
     CONFIG_DIR,
     ConfigError,
@@ -220,10 +221,17 @@ class Fault:
 
 
 class Supervisor:
-    """Limits and validation of one run; plain floats, no allocation until a fault."""
+    """Limits and validation of one run; plain floats, no allocation until a fault.
 
-    def __init__(self, cfg: SafetyConfig) -> None:
+    rig_watchdog_s: the rig's watchdog, and `last_command_ns` (set by the loop after each
+    write, host monotonic time): a watchdog fault's line says how long the host was silent.
+    """
+
+    def __init__(self, cfg: SafetyConfig,
+                 rig_watchdog_s: float = RIG_WATCHDOG_DEFAULT_S) -> None:
         self.cfg = cfg
+        self.rig_watchdog_s = rig_watchdog_s
+        self.last_command_ns = 0
         self.state = State.INACTIVE
         self.fault: Fault | None = None
         self.u_prev = SAFE_V  # the last command `limit` returned
@@ -281,8 +289,10 @@ class Supervisor:
         c = self.cfg
         y = frame.x1_m
         if frame.faulted:
-            self.trip(FaultKind.RIG_FAULT, cycle, t_s,
-                      f"rig reported a fault (code 0x{frame.fault_code:02x})")
+            last = self.last_command_ns
+            self.trip(FaultKind.RIG_FAULT, cycle, t_s, rig_faults.describe(
+                frame.fault_code, silence_s=(now_ns - last) * 1e-9 if last else None,
+                watchdog_s=self.rig_watchdog_s))
         elif self.state is State.ACTIVE and not frame.status & STATUS_ARMED:
             self.trip(FaultKind.RIG_DISARMED, cycle, t_s,
                       f"rig reports not armed (status 0x{frame.status:02x}) during an armed run")

@@ -102,6 +102,23 @@ def test_overrun_skips_the_missed_slots_and_counts_one_miss():
     assert d2 - d1 == PERIOD_NS and skipped2 == 0 and s.slot == 6
 
 
+def test_a_wake_up_later_than_a_period_is_one_deadline_miss():
+    """A sleep that comes back 5.2 ms late (the host stalled in it) is a miss on that
+    wake-up; the slots it skips afterwards are the same event, not a second miss. A wake-up
+    late by less than a period is no miss."""
+    s, clk = _fake_scheduler()
+    s.wait()
+    s.sleep = lambda x: (clk.sleep(x), clk.work(5_200_000))[0]
+    wake, d, _ = s.wait()
+    assert wake - d > 5_000_000 and s.deadline_misses == 1 and s.skipped_cycles == 0
+    s.sleep = clk.sleep
+    _, _, skipped = s.wait()  # the next deadlines passed during the stall: skipped
+    assert skipped == 5 and s.deadline_misses == 1 and s.skipped_cycles == 5
+    s.sleep = lambda x: (clk.sleep(x), clk.work(900_000))[0]
+    wake, d, _ = s.wait()
+    assert 0 < wake - d < PERIOD_NS and s.deadline_misses == 1
+
+
 def test_a_stall_into_the_end_is_capped_and_not_slept_on():
     """With the end slot, an overrun past the end counts only the slots up to the end and
     returns at once: the final safe command is not held back until a deadline after it."""

@@ -23,7 +23,7 @@ from pathlib import Path
 from types import FrameType
 from typing import Any
 
-from maglev_hil import exitcodes
+from maglev_hil import exitcodes, rig_faults
 from maglev_hil.commands import summary as report
 from maglev_hil.commands._common import add_config_arguments, fail, finite_float
 from maglev_hil.config import ConfigError, load_controller, load_plant
@@ -47,6 +47,7 @@ from maglev_hil.transport import (
     UnknownTransportError,
     transport_class,
 )
+from maglev_hil.transport.base import STATUS_FAULTED
 
 DESCRIPTION = ("Run the 1 ms control loop against a rig (the main job). Other commands: "
                "'maglev-hil simulate --help' (offline simulation), 'maglev-hil reproduce "
@@ -297,10 +298,11 @@ def _connect(args: argparse.Namespace, transport: Any) -> int | None:
     except TransportError as exc:
         transport.close()
         return fail(str(exc), exitcodes.TRANSPORT_ERROR)
-    if info.status & 0x02:
+    if info.status & STATUS_FAULTED:
         transport.close()
-        return fail(f"{args.transport}: rig reports a fault at connect (code "
-                    f"0x{info.fault_code:02x}); not arming", exitcodes.TRANSPORT_ERROR)
+        return fail(f"{args.transport}: the rig is faulted at connect: "
+                    f"{rig_faults.describe(info.fault_code)}; not arming",
+                    exitcodes.TRANSPORT_ERROR)
     return None
 
 
@@ -318,7 +320,7 @@ def main(args: argparse.Namespace) -> int:
     if (status := _connect(args, transport)) is not None:
         recorder.close()
         return status
-    supervisor = Supervisor(parts.sc)
+    supervisor = Supervisor(parts.sc, transport.watchdog_s)
     loop = ControlLoop(transport, parts.estimator, parts.controller, supervisor, recorder.push,
                        parts.period_s, parts.n_slots, free_run=transport.free_run,
                        spin_ns=int(args.spin_us * 1e3), drive=not args.dry_run)
@@ -346,6 +348,8 @@ def main(args: argparse.Namespace) -> int:
         try:
             result = loop.run()
         finally:
+            # disarm at once: the real-time restore can take longer than the rig's watchdog
+            transport.disarm()
             if rt is not None:
                 rt.restore()
             transport.close()

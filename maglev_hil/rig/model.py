@@ -88,14 +88,17 @@ class Rig:
     inject: {kind: frame} (`injections.parse_injections`); host-side kinds are ignored.
     capacity: record rows preallocated (the record doubles when full).
     overvoltage_v: the firmware's limit (an enabled command beyond it latches OVERVOLTAGE;
-    None: no check, the driver clamps); boot_epoch: this boot's epoch (SPEC §5).
+    None: no check, the driver clamps); boot_epoch: this boot's epoch (SPEC §5);
+    watchdog_acts_from: the frame from which the watchdog acts (cuts the coils and
+    latches WATCHDOG); before it, it observes: host stalls are counted and the output held
+    (`RigStateMachine`). 0: it always acts (the firmware); NEVER: it only observes.
     """
 
     def __init__(self, plant: PlantConfig, *, period_s: float = 1e-3, seed: int | None = 0,
                  noise_std_m: float | None = None, inject: Mapping[str, int] | None = None,
                  watchdog_ms: int = WATCHDOG_DEFAULT_MS,
                  capacity: int = DEFAULT_CAPACITY, overvoltage_v: float | None = None,
-                 boot_epoch: int = 0) -> None:
+                 boot_epoch: int = 0, watchdog_acts_from: int = 0) -> None:
         period_ns = round(period_s * 1e9)
         if not (period_s > 0.0 and period_ns >= 1):
             raise ValueError(f"period_s must be >= 1 ns, got {period_s}")
@@ -122,13 +125,15 @@ class Rig:
         self.u = 0.0  # the voltage the driver applies on the upper coil now
         self._limit_mv = None if overvoltage_v is None else _mv(overvoltage_v)
         self.sm = RigStateMachine(watchdog_ms, boot_epoch=boot_epoch,
-                                  overvoltage_mv=self._limit_mv)
+                                  overvoltage_mv=self._limit_mv,
+                                  watchdog_acts=watchdog_acts_from <= 0)
         self._tick, self._frame, self._measure = self.sm.tick, self.sm.frame, self.sensor.measure
         self.record = RigRecord(capacity)
         self.frame = RigFrame()
         self.frames = 0  # frames sampled so far: the next frame's seq
         self.inject = {k: v for k, v in inject.items() if k in RIG_KINDS}
-        self._any_injection = bool(self.inject)
+        self._acts_at = watchdog_acts_from if 0 < watchdog_acts_from < NEVER else -1
+        self._any_injection = bool(self.inject) or self._acts_at >= 0
         at = self.inject.get
         self._nan_at = at("sensor-nan", NEVER)
         self._stuck_at = at("stuck", NEVER)
@@ -173,7 +178,8 @@ class Rig:
         if d <= t_ns:
             self._plant_to(d)
             self.sm.poll(d)
-            self.u = 0.0
+            if self.sm.state is not _ARMED:  # (a watchdog that observes holds the output)
+                self.u = 0.0
         self._plant_to(t_ns)
 
     def _schedule(self, at_ns: int, u: float) -> None:
@@ -209,7 +215,8 @@ class Rig:
         d = self.sm.deadline_ns
         if t_ns >= d:
             self.sm.poll(t_ns)
-            self._schedule(d, 0.0)
+            if self.sm.state is not _ARMED:
+                self._schedule(d, 0.0)
 
     def _coils_follow(self, t_ns: int) -> None:
         """After an event at t_ns: 0 V from t_ns on unless ARMED."""
@@ -276,6 +283,8 @@ class Rig:
                 self.fault(RIG_FAULT_BITS, t_ns)
             if k == self._disarm_at:
                 self.disarm(t_ns)
+            if k == self._acts_at:
+                self.sm.start_acting(t_ns)
         y = self._measure(self.x1)
         valid = _VALID
         if inj:
@@ -385,9 +394,26 @@ class Rig:
             "faults": sm.faults,
             "fault_names": [f.name.lower() for f in Fault if sm.faults & f],
             "watchdog_ms": sm.watchdog_ms,
+            "watchdog": "enforce" if sm.watchdog_acts else "observe",
             "watchdog_trips": sm.watchdog_trips,
             "watchdog_trip_s": None if sm.trip_ns is None else sm.trip_ns / 1e9,
+            "host_stalls": host_stalls(sm, self.period_ns),
             "missed_commands": sm.missed_commands,
             "frames": self.frames,
             "cycles": self.record.n,
         }
+
+
+def host_stalls(sm: RigStateMachine, period_ns: int) -> dict[str, Any]:
+    """The silences an observing watchdog counted (all zero for one that acts): how many,
+    the longest, the first ones (rig time and rig cycle of the last command before each), and
+    the sentence a summary prints (None without any)."""
+    first = [{"at_s": fed / 1e9, "rig_cycle": fed // period_ns, "silence_ms": n / 1e6}
+             for fed, n in sm.stall_log]
+    longest_ms = sm.longest_stall_ns / 1e6
+    message = None
+    if sm.stalls:
+        message = (f"{sm.stalls} host stall{'s' if sm.stalls != 1 else ''} longer than the "
+                   f"rig's {sm.watchdog_ms} ms watchdog (longest {longest_ms:.1f} ms): a "
+                   f"physical rig would have cut the coils")
+    return {"count": sm.stalls, "longest_ms": longest_ms, "first": first, "message": message}

@@ -23,6 +23,12 @@ the newest frame sent (`frame`); a stale one is counted, not obeyed, and feeds n
 timeout (2..250 ms) is set by SetWatchdog only in IDLE, holds for the next session, and
 returns to the rig's default (`watchdog_ms` at construction) when that session ends.
 
+Observing instead of acting (`watchdog_acts=False`, the in-process virtual rig's default on a
+host that cannot promise the firmware's timing): the deadline is kept as above, but when it
+passes the machine stays ARMED with the output held; the silence is measured when it ends (the
+next fresh command, or the session's end) and counted as a host stall: `stalls`, the longest
+one, and the first STALL_LOG_MAX of them as (last feed, silence) pairs. `watchdog_trips` stays 0.
+
 Missed commands: `tick(t)` ends one rig cycle (the firmware's 1 ms timer); a tick that finds
 the machine ARMED (after the watchdog is brought up to t) with no fresh command since the
 previous tick counts one. Counters are unbounded ints (the Status pages send them mod 2**16).
@@ -53,6 +59,8 @@ NEVER = 1 << 62
 RIG_VERSION = PROTOCOL_VERSION_MAJOR << 8 | PROTOCOL_VERSION_MINOR
 #: The Arm tag the in-process rig model uses for its one local host.
 LOCAL_TAG = 1
+#: Observed host stalls kept one by one (the rest are only counted).
+STALL_LOG_MAX = 10
 
 _IDLE, _ARMED, _FAULTED = RigState.IDLE, RigState.ARMED, RigState.FAULTED
 _OK, _REFUSED = Result.OK, Result.REFUSED
@@ -86,11 +94,12 @@ class RigStateMachine:
                  "boot_epoch", "overvoltage_mv", "missed_commands", "watchdog_trips",
                  "stale_commands", "unsupported", "bad_run", "trip_ns", "deadline_ns", "t_ns",
                  "newest_seq", "upper_mv", "lower_mv", "default_watchdog_ms", "last_command",
-                 "_timeout_ns", "_fed", "_seq", "_next_session")
+                 "watchdog_acts", "stalls", "longest_stall_ns", "stall_log",
+                 "_timeout_ns", "_fed", "_fed_ns", "_overrun", "_seq", "_next_session")
 
     def __init__(self, watchdog_ms: int = WATCHDOG_DEFAULT_MS, connected: bool = False, *,
                  node_id: int = 1, boot_epoch: int = 0,
-                 overvoltage_mv: int | None = None) -> None:
+                 overvoltage_mv: int | None = None, watchdog_acts: bool = True) -> None:
         if not WATCHDOG_MIN_MS <= watchdog_ms <= WATCHDOG_MAX_MS:
             raise ValueError(f"watchdog_ms must be in {WATCHDOG_MIN_MS}..{WATCHDOG_MAX_MS}, "
                              f"got {watchdog_ms}")
@@ -118,8 +127,15 @@ class RigStateMachine:
         self.default_watchdog_ms = watchdog_ms
         #: what `command` did last: "ignored", "applied", "stale" or "overvoltage"
         self.last_command = "ignored"
+        #: False: the watchdog observes (module docstring) instead of cutting the output
+        self.watchdog_acts = watchdog_acts
+        self.stalls = 0  # observed silences longer than the timeout
+        self.longest_stall_ns = 0
+        self.stall_log: list[tuple[int, int]] = []  # (last feed, silence) [ns], the first ones
         self._timeout_ns = int(watchdog_ms) * _MS
         self._fed = False  # a fresh command (or the Arm) since the last tick
+        self._fed_ns = 0  # when the watchdog was last fed
+        self._overrun = False  # observing: the deadline passed, the silence goes on
         self._seq = 0  # the next frame's seq
         self._next_session = first_session(boot_epoch, node_id)
 
@@ -141,6 +157,8 @@ class RigStateMachine:
             self._trip_watchdog()
 
     def _end_session(self) -> None:
+        if self._overrun:
+            self._stall_ended(self.t_ns)
         if self.session:  # SetWatchdog's value holds for one session
             self._timeout_ns = self.default_watchdog_ms * _MS
         self.session = 0
@@ -154,9 +172,40 @@ class RigStateMachine:
         self._end_session()
 
     def _trip_watchdog(self) -> None:
+        if not self.watchdog_acts:  # observing: measured when the silence ends
+            self._overrun = True
+            self.deadline_ns = NEVER
+            return
         self.trip_ns = self.deadline_ns
         self.watchdog_trips += 1
         self._latch(_WATCHDOG)
+
+    def _stall_ended(self, t_ns: int) -> None:
+        """Observing: a silence past the deadline ended at t_ns; count it."""
+        silence = t_ns - self._fed_ns
+        self.stalls += 1
+        if silence > self.longest_stall_ns:
+            self.longest_stall_ns = silence
+        if len(self.stall_log) < STALL_LOG_MAX:
+            self.stall_log.append((self._fed_ns, silence))
+        self._overrun = False
+
+    def start_acting(self, t_ns: int) -> None:
+        """From t_ns on the watchdog acts (a drill of it on a rig that observed until now): a
+        silence in progress is counted up to t_ns and the timeout runs again from t_ns."""
+        self.poll(t_ns)
+        if self._overrun:
+            self._stall_ended(self.t_ns)
+            if self.state is _ARMED:
+                self.deadline_ns = self.t_ns + self._timeout_ns
+        self.watchdog_acts = True
+
+    def _feed(self) -> None:
+        if self._overrun:
+            self._stall_ended(self.t_ns)
+        self.deadline_ns = self.t_ns + self._timeout_ns
+        self._fed_ns = self.t_ns
+        self._fed = True
 
     def tick(self, t_ns: int) -> None:
         """One rig cycle ended at t_ns: ARMED without a fresh command since the last tick
@@ -199,8 +248,7 @@ class RigStateMachine:
             self._latch(int(Fault.OVERVOLTAGE))
             self.last_command = "overvoltage"
             return False
-        self.deadline_ns = self.t_ns + self._timeout_ns
-        self._fed = True
+        self._feed()
         self.last_command = "applied"
         if enable:
             self.upper_mv, self.lower_mv = upper_mv, lower_mv
@@ -259,8 +307,7 @@ class RigStateMachine:
         self._next_session = next_session(s, self.node_id)
         self.owner_tag = tag
         self.state = _ARMED
-        self.deadline_ns = self.t_ns + self._timeout_ns
-        self._fed = True
+        self._feed()
         return _OK
 
     def disarm(self, t_ns: int) -> Result:

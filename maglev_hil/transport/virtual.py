@@ -7,6 +7,16 @@ latched fault bits, and the rig's firmware rules hold: 0 V unless armed and enab
 driver's bounds, the watchdog (default 5 ms, two periods if the loop is slower than 400 Hz)
 that cuts the coil and latches WATCHDOG when no command has come for that long.
 
+The watchdog observes by default (`watchdog="observe"`): an ordinary host (a laptop, a CI
+runner) stalls now and then for longer than the firmware's 5 ms, and a run of the virtual rig
+should show what the controller does, not what the machine's scheduler did. Each silence past
+the watchdog is counted (the rig summary's `host_stalls`: what a physical rig would have cut),
+the coil holds its voltage and the plant runs on under it, as a real disc would. With
+`watchdog="enforce"` it acts as the firmware does. A `host-stall@N` injection is a drill of
+that watchdog: it acts from frame N on (`drill_at`), so the drill ends in the watchdog's fault
+every time, and stalls of the machine before it are counted as without the drill. Real rigs
+(serial, CAN) are firmware: theirs always acts.
+
 Rig time: free-run steps it by exactly one period per read (the sampled-data simulator's
 step, so with the same seed the loop reproduces `maglev-hil simulate` sample for sample),
 and the host's clock has no say. In real time it is the host's monotonic clock, 0 at the
@@ -31,10 +41,12 @@ from typing import Any
 
 from firmware_protocol import PROTOCOL_VERSION_MINOR, WATCHDOG_DEFAULT_MS, Result, RigState
 from firmware_protocol.messages import WATCHDOG_MAX_MS, WATCHDOG_MIN_MS
+from maglev_hil import rig_faults
 from maglev_hil.argtypes import bounded_int, non_negative_float
 from maglev_hil.config import PlantConfig, load_rig_plant
 from maglev_hil.plant import DEFAULT_SUBSTEPS
 from maglev_hil.rig import Rig, parse_injections
+from maglev_hil.rig.state import NEVER
 from maglev_hil.transport.base import (
     PROTOCOL_VERSION,
     DriveCommand,
@@ -48,6 +60,10 @@ from maglev_hil.transport.base import (
 _NAN = math.nan
 
 
+#: What the virtual rig's watchdog does past its timeout (module docstring).
+WATCHDOG_MODES = ("observe", "enforce")
+
+
 def watchdog_ms_for(period_s: float) -> int:
     """The rig's watchdog for a frame period: the default 5 ms, or two periods if longer."""
     return min(WATCHDOG_MAX_MS, max(WATCHDOG_DEFAULT_MS, math.ceil(2e3 * period_s - 1e-9)))
@@ -57,7 +73,9 @@ class VirtualTransport(Transport):
     """The default virtual rig: a `Rig` read and written in-process.
 
     inject: {kind: frame} (`maglev_hil.rig.parse_injections`; host-side kinds are ignored);
-    watchdog_ms: the rig's watchdog, default `watchdog_ms_for(period_s)`.
+    watchdog_ms: the rig's watchdog, default `watchdog_ms_for(period_s)`; watchdog:
+    "observe" (count host stalls past it, the default) or "enforce" (act as the firmware);
+    drill_at: with "observe", the frame from which it acts (a host-stall drill).
     """
 
     name = "virtual"
@@ -65,10 +83,14 @@ class VirtualTransport(Transport):
     def __init__(self, plant: PlantConfig, period_s: float = 1e-3, seed: int = 0,
                  noise_std_m: float | None = None, free_run: bool = False,
                  inject: dict[str, int] | None = None, model_latency: bool = False,
-                 watchdog_ms: int | None = None, rig_plant: PlantConfig | None = None) -> None:
+                 watchdog_ms: int | None = None, rig_plant: PlantConfig | None = None,
+                 watchdog: str = "observe", drill_at: int | None = None) -> None:
         super().__init__()
         if not period_s > 0.0:
             raise ValueError(f"period_s must be positive, got {period_s}")
+        if watchdog not in WATCHDOG_MODES:
+            raise ValueError(f"watchdog must be one of {', '.join(WATCHDOG_MODES)}, "
+                             f"got {watchdog!r}")
         self.plant = plant
         self.period_s = period_s
         self.free_run = free_run
@@ -79,7 +101,9 @@ class VirtualTransport(Transport):
         self.rig = Rig(self.rig_plant, period_s=period_s, seed=seed, noise_std_m=noise_std_m,
                        inject=self.inject,
                        watchdog_ms=watchdog_ms_for(period_s) if watchdog_ms is None
-                       else watchdog_ms)
+                       else watchdog_ms,
+                       watchdog_acts_from=0 if watchdog == "enforce" else (
+                           NEVER if drill_at is None else drill_at))
         self._step, self._sample, self._command = self.rig.step, self.rig.sample, self.rig.command
         self.watchdog_s = self.rig.sm.watchdog_ms * 1e-3
         self._t0_ns = 0  # host monotonic time of rig time 0 (real time); 0: not started
@@ -100,6 +124,12 @@ class VirtualTransport(Transport):
                            help="the virtual rig's command watchdog (default: 5 ms, as "
                                 "firmware_protocol/SPEC.md; benchmarks that must survive host "
                                 "stalls set it longer)")
+        group.add_argument("--rig-watchdog", choices=WATCHDOG_MODES, default="observe",
+                           help="observe (default): a host stall longer than the rig's "
+                                "watchdog is counted and reported (a physical rig would have "
+                                "cut the coils) and the run goes on; enforce: the virtual "
+                                "rig cuts the coils and faults, as the firmware does "
+                                "(--inject host-stall@N always enforces)")
         group.add_argument("--model-latency", action="store_true",
                            help="a command changes the coil voltage when it is written, so "
                                 "the host's read and compute time delay it as on a rig "
@@ -119,9 +149,11 @@ class VirtualTransport(Transport):
             raise ValueError("the virtual transport needs a plant config")
         rig_file = getattr(args, "rig_plant", None)
         rig_plant = None if rig_file is None else load_rig_plant(rig_file)  # ConfigError: exit 2
+        # a host-stall drill tests the firmware's watchdog: it acts from the drill's frame
+        drill_at = parse_injections(getattr(args, "inject", ()) or ()).get("host-stall")
         return cls(plant, period_s, args.seed, args.noise_std, args.free_run,
                    parse_injections(inject), args.model_latency, args.rig_watchdog_ms,
-                   rig_plant=rig_plant)
+                   rig_plant=rig_plant, watchdog=args.rig_watchdog, drill_at=drill_at)
 
     @classmethod
     def from_options(cls, opts: TransportOptions) -> VirtualTransport:
@@ -177,8 +209,8 @@ class VirtualTransport(Transport):
         result = rig.arm(self._rig_now())
         if result is not Result.OK:
             if rig.sm.state is RigState.FAULTED:
-                raise TransportError(f"virtual: cannot arm, the rig reports a fault (code "
-                                     f"0x{rig.sm.faults:02x})")
+                raise TransportError(f"virtual: cannot arm: "
+                                     f"{rig_faults.describe(rig.sm.faults)}")
             raise TransportError(f"virtual: cannot arm, the rig answers {result.name}")
 
     def _disarm(self) -> None:

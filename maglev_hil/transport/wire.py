@@ -44,6 +44,7 @@ from abc import abstractmethod
 from collections import Counter
 from typing import Any
 
+from maglev_hil import rig_faults
 from maglev_hil.argtypes import bounded_int
 from maglev_hil.transport.base import (
     DriveCommand,
@@ -234,8 +235,8 @@ class WireTransport(Transport):
             if f.armed:
                 break
             if f.faulted:
-                raise TransportError(f"{self.where}: the rig faulted right after Arm "
-                                     f"(code 0x{self.rig_faults:02x})")
+                raise TransportError(f"{self.where}: the rig faulted right after Arm: "
+                                     f"{rig_faults.describe(self.rig_faults)}")
         self._lock_phase(f)
         self._start_counting()
 
@@ -267,8 +268,8 @@ class WireTransport(Transport):
                                  "the rig went silent right after Arm")
             send(codec.coil_command(f.seq, 0.0, 0.0, False))
             if f.faulted:
-                raise TransportError(f"{self.where}: the rig faulted right after Arm "
-                                     f"(code 0x{self.rig_faults:02x})")
+                raise TransportError(f"{self.where}: the rig faulted right after Arm: "
+                                     f"{rig_faults.describe(self.rig_faults)}")
             if not f.armed:
                 raise TransportError(f"{self.where}: the rig dropped ARMED right after Arm "
                                      f"(status 0x{f.status:x})")
@@ -285,7 +286,8 @@ class WireTransport(Transport):
     def _refusal(reply: ControlReply) -> str:
         result = Result(reply.result).name if reply.result in set(Result) else str(reply.result)
         if reply.state == _FAULTED:
-            return f"{result}, the rig is faulted (code 0x{reply.faults:02x}); clear the fault"
+            return (f"{result}, the rig is faulted: {rig_faults.describe(reply.faults)}; "
+                    f"clear the fault (--clear-fault)")
         if reply.state == _ARMED:
             return f"{result}, the rig is armed by another host"
         if reply.result == Result.NOT_CONNECTED:
