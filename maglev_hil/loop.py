@@ -297,6 +297,7 @@ class ControlLoop:
         if self.drive:
             sup.activate()
         sched.start()
+        sup.last_command_ns = clock()  # (the rig was armed, or last commanded, just now)
         try:
             while True:
                 if self.stop_requested:
@@ -320,6 +321,7 @@ class ControlLoop:
                 y, x1h, x2h, u_ctrl, u_cmd, flags = update(sample, k, slot, skipped, t_in)
                 enable = write(u_cmd)
                 t_end = clock()
+                sup.command_gap_ns = t_end - sup.last_command_ns
                 sup.last_command_ns = t_end
                 x = truth()
                 x1t, x2t = x if x is not None else (math.nan, math.nan)

@@ -13,8 +13,11 @@ Definitions (the paper's, made precise where it is vague):
   sample right after the last exit; the settling time is ``t[k] - t[0]``. Never settled
   (last sample outside) -> nan; always inside -> 0.0.
 * Residual statistics: mean (signed) and standard deviation with ``ddof=0`` of ``e`` over the
-  closed window ``w0 <= t <= w1`` (8 s .. 10 s). The paper's tables print "[m^2]" for the
-  standard deviation, but the values are metres.
+  closed window ``w0 <= t <= w1``: the paper's 8 s .. 10 s for a 10 s run; for a run of
+  another length (``window=None``, `residual_window`) the last RESIDUAL_SPAN_S of it once
+  settled, or from the settling time if the run settled later than that, and none (nan) if
+  it never settled or settled less than MIN_RESIDUAL_S before its end. The paper's tables
+  print "[m^2]" for the standard deviation, but the values are metres.
 * Mechanical energy (16): ``E = sum_{i=0}^{k-1} F_u[i] * (x1[i+1] - x1[i])`` with ``k`` the
   settling index: the left-point (zero-order-hold) sum of the work done while moving from
   ``x1[0]`` to ``x1[k]``. ``F_u[k]`` and later samples are not used.
@@ -55,6 +58,23 @@ __all__ = [
 ]
 
 FloatArray = NDArray[np.float64]
+
+#: The paper's residual window (Tables II, III) of its 10 s runs [s].
+PAPER_WINDOW = (8.0, 10.0)
+#: A run of another length: the residual over its last this many seconds, once settled.
+RESIDUAL_SPAN_S = 2.0
+#: Less settled time than this is too little for a residual [s].
+MIN_RESIDUAL_S = 0.1
+
+
+def residual_window(t_end_s: float, settling_s: float | None) -> tuple[float, float] | None:
+    """The residual window of a run that is not the paper's 10 s: its last RESIDUAL_SPAN_S
+    once settled (from the settling time when that came later); None when it never settled
+    or settled less than MIN_RESIDUAL_S before t_end_s."""
+    if settling_s is None or not math.isfinite(settling_s):
+        return None
+    w0 = max(t_end_s - RESIDUAL_SPAN_S, settling_s)
+    return (w0, t_end_s) if t_end_s - w0 >= MIN_RESIDUAL_S else None
 
 
 # --------------------------------------------------------------------------- input checks
@@ -231,6 +251,8 @@ class Metrics:
     mean_residual_true_m: float
     std_residual_true_m: float
     trajectory_source: str
+    #: [w0, w1] of the residual statistics [s], None when there is none (module docstring)
+    residual_window_s: tuple[float, float] | None = PAPER_WINDOW
 
     def to_dict(self) -> dict[str, Any]:
         """JSON-friendly dict: nan becomes None."""
@@ -248,23 +270,17 @@ def _covers(t: FloatArray, window: tuple[float, float]) -> bool:
     return bool(t[0] <= window[0] + tol and t[-1] >= window[1] - tol)
 
 
-def _window_stats(t: FloatArray, e: FloatArray, window: tuple[float, float]) -> tuple[float, float]:
-    if not _covers(t, window):
-        return math.nan, math.nan
-    return residual_stats(t, e, window)
-
-
 def compute_metrics(
     t: ArrayLike,
     x1_true: ArrayLike | None,
     x1_measured: ArrayLike | None = None,
     f_u: ArrayLike | None = None,
-    window: tuple[float, float] = (8.0, 10.0),
+    window: tuple[float, float] | None = PAPER_WINDOW,
     *,
     x1_0: float | None = None,
     band_frac: float = 0.05,
 ) -> Metrics:
-    """All metrics for one run.
+    """All metrics for one run (`window` None: `residual_window` of the record's end).
 
     Trajectory metrics use ``x1_true`` when given, else ``x1_measured`` (a rig knows only
     that). Residual stats use ``x1_measured`` when given, else ``x1_true`` (a noise-free
@@ -287,11 +303,20 @@ def compute_metrics(
     k = settling_index(traj, x1_0, band_frac) if step else None
     energy = math.nan if f_u is None or k is None else mechanical_energy(traj, f_u, k)
 
-    mean_m, std_m = _window_stats(tt, xm if xm is not None else traj, window)
-    mean_t, std_t = (math.nan, math.nan) if xt is None else _window_stats(tt, xt, window)
+    settling_s = None if k is None else float(tt[k] - tt[0])
+    if window is None:
+        window = residual_window(float(tt[-1] - tt[0]), settling_s)
+        if window is not None:
+            window = (window[0] + float(tt[0]), window[1] + float(tt[0]))
+    if window is None or not _covers(tt, window):
+        window = None
+        mean_m = std_m = mean_t = std_t = math.nan
+    else:
+        mean_m, std_m = residual_stats(tt, xm if xm is not None else traj, window)
+        mean_t, std_t = (math.nan, math.nan) if xt is None else residual_stats(tt, xt, window)
 
     return Metrics(
-        settling_time_s=math.nan if k is None else float(tt[k] - tt[0]),
+        settling_time_s=math.nan if settling_s is None else settling_s,
         mean_residual_m=mean_m,
         std_residual_m=std_m,
         energy_j=energy,
@@ -302,6 +327,7 @@ def compute_metrics(
         mean_residual_true_m=mean_t,
         std_residual_true_m=std_t,
         trajectory_source=source,
+        residual_window_s=window,
     )
 
 
@@ -384,10 +410,12 @@ def record_metrics(rows: np.ndarray, params: PlantParams, x1_0: float,
     t, y, x1t, u = r["t_s"], r["y_m"], r["x1_true_m"], r["u_cmd_v"]
     have_truth = bool(np.all(np.isfinite(x1t)))
     f_u = coil_force(x1t if have_truth else y, u, params)
-    # a 10 s run's last sample is at 10 s - T: it covers the paper's 8..10 s window
-    w1 = min(10.0, float(t[-1])) if t[-1] >= 10.0 - 1.5 * period_s else 10.0
+    # a 10 s run's last sample is at 10 s - T: it covers the paper's 8..10 s window; a run of
+    # another length gets the last 2 s once settled (`residual_window`)
+    ten_s = abs(float(t[-1]) - (10.0 - period_s)) <= 1.5 * period_s
+    window = (8.0, float(t[-1])) if ten_s else None
     try:
-        m = compute_metrics(t, x1t if have_truth else None, y, f_u, window=(8.0, w1),
+        m = compute_metrics(t, x1t if have_truth else None, y, f_u, window=window,
                             x1_0=None if have_truth else x1_0)
     except ValueError:
         return None

@@ -223,8 +223,9 @@ class Fault:
 class Supervisor:
     """Limits and validation of one run; plain floats, no allocation until a fault.
 
-    rig_watchdog_s: the rig's watchdog, and `last_command_ns` (set by the loop after each
-    write, host monotonic time): a watchdog fault's line says how long the host was silent.
+    rig_watchdog_s: the rig's watchdog; `last_command_ns` and `command_gap_ns` (set by the
+    loop after each write: when, host monotonic time, and the interval since the write before
+    it): a watchdog fault's line says how long the host was silent.
     """
 
     def __init__(self, cfg: SafetyConfig,
@@ -232,6 +233,7 @@ class Supervisor:
         self.cfg = cfg
         self.rig_watchdog_s = rig_watchdog_s
         self.last_command_ns = 0
+        self.command_gap_ns = 0
         self.state = State.INACTIVE
         self.fault: Fault | None = None
         self.u_prev = SAFE_V  # the last command `limit` returned
@@ -289,9 +291,11 @@ class Supervisor:
         c = self.cfg
         y = frame.x1_m
         if frame.faulted:
+            # the silence: since the last command, or the one that ended with it
             last = self.last_command_ns
+            silence_ns = max(now_ns - last, self.command_gap_ns)
             self.trip(FaultKind.RIG_FAULT, cycle, t_s, rig_faults.describe(
-                frame.fault_code, silence_s=(now_ns - last) * 1e-9 if last else None,
+                frame.fault_code, silence_s=silence_ns * 1e-9 if last else None,
                 watchdog_s=self.rig_watchdog_s))
         elif self.state is State.ACTIVE and not frame.status & STATUS_ARMED:
             self.trip(FaultKind.RIG_DISARMED, cycle, t_s,

@@ -53,24 +53,38 @@ def load_rows(path: Path) -> np.ndarray:
     return records.load(path)
 
 
-def stalled_into_the_watchdog(out: dict[str, Any]) -> bool:
-    """A real-time run the host stalled for longer than the rig's watchdog: the rig cut the
-    coils and latched WATCHDOG (code 0x01), the host reported the rig's fault. On a shared
-    VM that is the documented outcome of such a stall (docs/realtime.md)."""
-    faults = out["safety"]["faults"]
-    return (len(faults) == 1 and faults[0]["kind"] == "rig_fault"
-            and "(code 0x01)" in faults[0]["message"]
-            and out["timing"]["period_error_us"]["max"] >= 4000.0)
-
-
-def run_realtime(argv: list[str], tries: int = 3,
+def run_realtime(argv: list[str],
                  timeout: float = 120) -> tuple[subprocess.CompletedProcess, dict[str, Any]]:
-    """The main job in real time, in a subprocess with --json; run again (at most `tries`
-    times) while a host stall trips the rig's watchdog. Returns the last run and its JSON."""
-    for _ in range(tries):
-        proc = subprocess.run([sys.executable, "-m", "maglev_hil", *argv, "--json"],
-                              capture_output=True, text=True, timeout=timeout)
-        out = json.loads(proc.stdout) if proc.stdout.strip() else {}
-        if not (proc.returncode == 3 and out and stalled_into_the_watchdog(out)):
-            break
+    """The main job in real time, in a subprocess with --json; the run and its JSON."""
+    proc = subprocess.run([sys.executable, "-m", "maglev_hil", *argv, "--json"],
+                          capture_output=True, text=True, timeout=timeout)
+    out = json.loads(proc.stdout) if proc.stdout.strip() else {}
     return proc, out
+
+
+def rig_replay_error(log: dict[str, np.ndarray]) -> float:
+    """The largest difference [m] between the virtual rig's recorded positions and the plant
+    (10) integrated from each recorded row to the next under the voltage recorded for that
+    interval (a command acts from the sample it answers, so the voltage over [t_i, t_i+1] is
+    row i+1's), with the rig's own sub-steps and support: the physics held through whatever
+    the host's timing did. Rows after the rig left ARMED are not replayed."""
+    from firmware_protocol import RigState
+    from maglev_hil.config import DEFAULT_PLANT, load_plant
+    from maglev_hil.plant import advance
+    from maglev_hil.rig.model import SUBSTEP_S
+
+    pc = load_plant(DEFAULT_PLANT)
+    floor = min(pc.x0[0], 0.0)
+    t, u, x1, x2 = log["rig_t_ns"], log["rig_upper_v"], log["rig_x1_m"], log["rig_x2_m"]
+    armed = log["rig_state"] == int(RigState.ARMED)
+    worst = 0.0
+    for i in range(len(t) - 1):
+        dt_s = (int(t[i + 1]) - int(t[i])) / 1e9
+        if dt_s <= 0.0 or not (armed[i] and armed[i + 1]):
+            continue
+        n = max(1, int(np.ceil(dt_s / SUBSTEP_S - 1e-9)))
+        a1, a2 = advance(float(x1[i]), float(x2[i]), float(u[i + 1]), dt_s, pc.params, n)
+        if a1 < floor:
+            a1 = floor
+        worst = max(worst, abs(a1 - float(x1[i + 1])))
+    return worst

@@ -112,10 +112,10 @@ def test_a_second_ctrl_c_is_no_traceback_and_the_log_is_complete(tmp_path: Path)
     time.sleep(0.01)
     p.send_signal(signal.SIGINT)
     out, err = p.communicate(timeout=60)
-    assert p.returncode == exitcodes.OK or "(code 0x01)" in err, err  # 3: a watchdog stall
+    assert p.returncode == exitcodes.OK, err
     assert "Traceback" not in err and "KeyboardInterrupt" not in err
     assert f"{log} (" in out and log.exists()
-    assert "(SIGINT)" in out or p.returncode == exitcodes.SAFETY_FAULT
+    assert "(SIGINT)" in out
 
 
 def test_log_says_where_it_wrote(tmp_path: Path):

@@ -4,6 +4,7 @@ that drops ARMED stops the run (issue 7, must-show)."""
 from __future__ import annotations
 
 import json
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -15,32 +16,29 @@ from firmware_protocol import Fault, RigState
 from maglev_hil import exitcodes
 
 
-def _stall_run(log: Path) -> tuple[subprocess.CompletedProcess, dict]:
-    """A real-time run with a 20 ms host stall in cycle 500; run again (at most 3 times) if
-    the machine itself stalled the host into the watchdog before that cycle."""
-    for _ in range(3):
-        proc = subprocess.run([sys.executable, "-m", "maglev_hil", "--transport", "virtual",
-                               "--duration", "1.5", "--inject", "host-stall@500", "--json",
-                               "--log", str(log)], capture_output=True, text=True, timeout=120)
-        out = json.loads(proc.stdout)
-        faults = out["safety"]["faults"]
-        if faults and faults[0]["cycle"] >= 500:
-            break
-    return proc, out
-
-
 def test_a_host_stall_trips_the_rigs_watchdog_within_5_ms(tmp_path: Path):
+    """`--inject host-stall@500` drills the firmware's watchdog: the virtual rig acts on it
+    from frame 500 (before it, a stall of the machine is only counted), so the run ends in
+    the watchdog's fault every time, with the host's silence in words."""
     log_path = tmp_path / "stall.npz"
-    proc, out = _stall_run(log_path)
+    proc = subprocess.run([sys.executable, "-m", "maglev_hil", "--transport", "virtual",
+                           "--duration", "1.5", "--inject", "host-stall@500", "--json",
+                           "--log", str(log_path)], capture_output=True, text=True, timeout=120)
+    out = json.loads(proc.stdout)
     assert proc.returncode == exitcodes.SAFETY_FAULT, proc.stderr
     fault = out["safety"]["faults"][0]
-    assert fault["kind"] == "rig_fault" and "(code 0x01)" in fault["message"]  # WATCHDOG
+    assert fault["kind"] == "rig_fault" and "(fault code 0x01)" in fault["message"]
+    m = re.search(r"rig watchdog tripped: the host was silent for ([0-9.]+) ms \(> 5 ms\); "
+                  r"see docs/realtime.md", fault["message"])
+    assert m is not None and float(m[1]) >= 20.0, fault["message"]  # the 20 ms stall
     assert fault["cycle"] in (500, 501)  # the first sample after the stall carries it
     rig = out["rig"]
     assert rig["watchdog_trips"] == 1 and rig["state"] == "faulted"
+    assert rig["watchdog"] == "enforce"
     log = load_log(log_path)
     # the rig's own record: the last command before the stall answered cycle 499; the
-    # watchdog latched 5 ms of rig time after it, and the coil has had 0 V from then on
+    # watchdog latched 5 ms of rig time after it (or after frame 500, if the machine stalled
+    # the host just before the drill began), and the coil has had 0 V from then on
     t_ns, upper_v = log["rig_t_ns"], log["rig_upper_v"]
     state, faults = log["rig_state"], log["rig_faults"]
     trip_ns = int(round(rig["watchdog_trip_s"] * 1e9))

@@ -14,16 +14,16 @@ import pytest
 from loop_helpers import (
     load_log,
     load_rows,
+    rig_replay_error,
     run_job,
     run_json,
     run_realtime,
-    stalled_into_the_watchdog,
 )
 
 from maglev_hil import exitcodes
 from maglev_hil.config import CONFIG_DIR, load_controller
 from maglev_hil.metrics import compute_metrics
-from maglev_hil.records import FLAG_FINAL, FLAG_FRAME
+from maglev_hil.records import FLAG_FINAL
 from maglev_hil.sim import RunSpec, simulate
 
 EXPERIMENT = CONFIG_DIR / "controllers" / "ft_ppi_experiment.yaml"
@@ -53,48 +53,25 @@ def test_free_run_json_matches_the_simulator(plant_cfg, name):
     assert abs(m["mean_residual_m"] - ref["mean_residual_m"]) < 1e-8
 
 
-def test_real_time_default_run_agrees_with_the_simulators_spread(plant_cfg, tmp_path: Path):
-    """The real main job (console entry, real time, default controller): 2 s here to keep
-    the suite fast; every slot is run or skipped, and the metrics fall in the spread of
-    seeded simulator runs (the same controller, noise and seed 0)."""
+def test_a_real_time_run_covers_every_slot_and_its_plant_obeys_the_commands(tmp_path: Path):
+    """The real main job (real time, default controller, 2 s): exit 0 whatever the host's
+    timing did (a stall past the rig's watchdog is counted, not acted on); every slot is run
+    or skipped; and the virtual rig's plant moved exactly as (10) under the voltages it
+    recorded, between every two of its rows (stalls included). How close a real-time run
+    comes to `simulate` is timing, measured by tools/bench_loop.py, not asserted here."""
     log_path = tmp_path / "rt.npz"
-    # the paper's experimental controller: the one whose transient these bounds were set on
     proc, out = run_realtime(["--transport", "virtual", "--duration", "2", "--log",
-                              str(log_path), "--controller", str(EXPERIMENT)])
-    if proc.returncode == exitcodes.SAFETY_FAULT and stalled_into_the_watchdog(out):
-        pytest.skip("every try: the host stalled past the rig's watchdog (exit 3, as designed)")
+                              str(log_path)])
     assert proc.returncode == exitcodes.OK, proc.stderr
     t = out["timing"]
     assert t["cycles"] + t["skipped_cycles"] == 2000 and out["run"]["slots"] == 2000
     assert t["period_error_us"]["p50"] is not None
     log = load_log(log_path)
     cyc = log["flags"] != FLAG_FINAL
-    slots, flags = log["slot"][cyc], log["flags"][cyc]
-    assert slots.size == t["cycles"] == log["timing_skipped"].size
-    # slots the host disturbed in the transient (the first 0.2 s; the loop settles in
-    # ~45 ms): skipped, or run without a usable frame (a stale one, the command held)
-    early = slots <= 200
-    disturbed = int(log["timing_skipped"][early].sum() + np.sum(flags[early] != FLAG_FRAME))
-    cc = load_controller(EXPERIMENT)
-    ref = [compute_metrics(r.t, r.x1, r.y, r.f_u) for r in
-           (simulate(plant_cfg, cc, RunSpec(duration_s=2.0, seed=s)) for s in range(3))]
-    m = out["metrics"]
-    settle = [r.settling_time_s for r in ref]
-    energy = [r.energy_j for r in ref]
-    if disturbed == 0:
-        # commands act from the sample they answer, as in the simulator: the transient is
-        # the same up to the rig clock's microsecond jitter
-        assert min(settle) - 0.0011 <= m["settling_time_s"] <= max(settle) + 0.0011
-        assert min(energy) * 0.97 <= m["energy_j"] <= max(energy) * 1.03
-    else:
-        # a loaded host stalled the loop during the transient: the plant ran on under the
-        # held voltage, which shifts the transient by up to about the stall (measured with
-        # forced stalls of 3-20 ms: settling +0..11 ms, energy +0.3..0.6 %). So: 10 ms plus
-        # the disturbed slots, and 5 % on the energy.
-        tol = 0.010 + disturbed * 1e-3
-        assert min(settle) - tol <= m["settling_time_s"] <= max(settle) + tol, disturbed
-        assert min(energy) * 0.95 <= m["energy_j"] <= max(energy) * 1.05, disturbed
-    assert out["metrics"]["final_abs_x1_m"] < 1e-4
+    assert log["slot"][cyc].size == t["cycles"] == log["timing_skipped"].size
+    assert rig_replay_error(log) < 1e-12
+    assert out["metrics"]["settling_time_s"] is not None
+    assert out["rig"]["state"] == "idle" and out["rig"]["watchdog_trips"] == 0
 
 
 def _one_line_error(rc: int, err: str) -> str:
@@ -174,8 +151,7 @@ def test_progress_line_is_throttled_and_ends_cleanly():
     proc = subprocess.run([sys.executable, "-m", "maglev_hil", "--transport", "virtual",
                            "--duration", "1", "--progress"], capture_output=True,
                           text=True, timeout=60)
-    # exit 3 only when a host stall tripped the rig's watchdog (the designed outcome)
-    assert proc.returncode == exitcodes.OK or "(code 0x01)" in proc.stderr, proc.stderr
+    assert proc.returncode == exitcodes.OK, proc.stderr
     lines = [ln for ln in proc.stderr.splitlines() if "cycles" in ln]
     assert 1 <= len(lines) <= 6  # 1 s of run time at <= 5 Hz (+ thread start-up slack)
     assert all(ln.startswith("t ") and ln.endswith(" V") for ln in lines)
@@ -203,10 +179,7 @@ def test_a_real_time_run_has_one_thread_and_logs_every_cycle(tmp_path: Path):
     finally:
         proc.kill()
     summary = json.loads(out)
-    # a host stall past the rig's watchdog ends the run early (exit 3): still one thread,
-    # still every cycle logged
-    assert proc.returncode == exitcodes.OK or (
-        proc.returncode == exitcodes.SAFETY_FAULT and stalled_into_the_watchdog(summary)), err
+    assert proc.returncode == exitcodes.OK, err
     assert len(seen) >= 3 and set(seen) == {1}, seen
     rows = load_rows(log_path)
     cycles = rows[rows["flags"] != FLAG_FINAL]

@@ -53,7 +53,10 @@ CASES = {
     "stuck@300": (range(350, 500), FaultKind.SENSOR_STUCK, "stuck"),
     "knock@300": (range(300, 301), FaultKind.ENVELOPE, "envelope"),
     "silence@300": (range(303, 304), FaultKind.SENSOR_TIMEOUT, "timeout"),  # 4 cycles: 300..303
-    "rig-fault@300": (range(300, 301), FaultKind.RIG_FAULT, "rig reported a fault (code 0x10)"),
+    "rig-fault@300": (range(300, 301), FaultKind.RIG_FAULT,
+                      "rig latched a bad stream: it refused frames many times in a row while "
+                      "armed (noise on the cable, a wrong baud rate or bitrate, another host on "
+                      "the link) (fault code 0x10)"),
     "controller-nan@300": (range(300, 301), FaultKind.CONTROLLER_NAN,
                            "controller output is NaN"),
     "controller-blowup@300": (range(300, 301), FaultKind.CONTROLLER_BOUNDS,

@@ -5,6 +5,7 @@ control process."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import signal
@@ -16,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from loop_helpers import run_realtime, stalled_into_the_watchdog
+from loop_helpers import run_realtime
 
 from maglev_hil import exitcodes, records
 from maglev_hil.config import DEFAULT_CONTROLLER, DEFAULT_PLANT, load_controller
@@ -226,16 +227,13 @@ def test_connect_to_nothing_drops_counts_and_exits_promptly():
     p, out = run_realtime(["--transport", "virtual", "--duration", "2",
                            "--rerun", f"connect={free_port()}"])
     wall = time.monotonic() - t0
-    # a host stall on this shared VM may trip the rig's watchdog (the designed outcome;
-    # run_realtime retries it): telemetry is not what stopped the run
-    assert p.returncode == exitcodes.OK or stalled_into_the_watchdog(out), p.stderr
-    if p.returncode == exitcodes.OK:
-        assert out["timing"]["cycles"] + out["timing"]["skipped_cycles"] == 2000
+    assert p.returncode == exitcodes.OK, p.stderr
+    assert out["timing"]["cycles"] + out["timing"]["skipped_cycles"] == 2000
     tel = out["telemetry"]
     assert tel["blocks"] > 0 and tel["dropped_blocks"] == tel["blocks"]
     assert tel["outputs"][0]["status"] == "unreachable"
     assert tel["close_s"] < 5.0
-    assert wall < 60.0  # up to three runs of 2 s and their start-up
+    assert wall < 30.0  # a run of 2 s and its start-up
     warnings = [ln for ln in p.stderr.splitlines() if "warning: telemetry" in ln]
     assert len(warnings) == 1 and "blocks dropped" in warnings[0]
 
@@ -266,20 +264,13 @@ def test_a_viewer_that_listens_gets_every_block_and_one_that_goes_away_is_counte
         assert p.returncode == exitcodes.OK, p.stderr
         o = out["telemetry"]["outputs"][0]
         assert (o["status"], o["dropped_blocks"], o["rows"]) == ("ok", 0, 5001), (o, p.stderr)
-        # the same viewer goes away 5 s into a real-time run (its first blocks delivered);
-        # a run that a host stall ends before that (this shared VM) is started again
-        for _ in range(3):
-            job = subprocess.Popen([*PY, "--transport", "virtual", "--duration", "12",
-                                    "--rig-watchdog-ms", "250", "--rerun", f"connect={port}",
-                                    "--json"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                                   text=True)
-            try:
-                job.wait(timeout=5.0)
-            except subprocess.TimeoutExpired:
-                break
-            job.communicate()
-        else:
-            pytest.fail("three real-time runs ended within 5 s (host stalls)")
+        # the same viewer goes away 5 s into a real-time run (its first blocks delivered)
+        job = subprocess.Popen([*PY, "--transport", "virtual", "--duration", "12",
+                                "--rerun", f"connect={port}", "--json"],
+                               stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        with contextlib.suppress(subprocess.TimeoutExpired):
+            job.wait(timeout=5.0)
+        assert job.poll() is None, job.communicate()  # still running at 5 s
         srv.kill()
         srv.wait()
         stdout, stderr = job.communicate(timeout=120)

@@ -193,10 +193,11 @@ def test_frames_carry_the_rigs_state_and_the_rig_is_exposed(plant_cfg):
 
 
 def test_watchdog_in_free_run_a_host_that_stops_writing(plant_cfg):
-    """Free-run: each read is 1 ms of rig time; no command after frame 1's (written at 1 ms):
-    frames 2..5 are ARMED (3 missed commands: the cycles ending at 3, 4, 5 ms), frame 6 (at
-    6 ms) is FAULTED with WATCHDOG."""
-    with _virtual(plant_cfg, free_run=True) as t:
+    """Enforcing, free-run: each read is 1 ms of rig time; no command after frame 1's
+    (written at 1 ms): frames 2..5 are ARMED (3 missed commands: the cycles ending at 3, 4,
+    5 ms), frame 6 (at 6 ms) is FAULTED with WATCHDOG."""
+    t = VirtualTransport(plant_cfg, free_run=True, watchdog="enforce")
+    with t:
         t.arm()
         for _ in range(2):
             f = t.read(0)
@@ -210,31 +211,66 @@ def test_watchdog_in_free_run_a_host_that_stops_writing(plant_cfg):
         t.write(make_drive(6, 0.5))  # too late: ignored, and the rig stays latched
         t.read(0)
         assert t.u == 0.0
-        with pytest.raises(TransportError, match="fault .code 0x01"):
+        with pytest.raises(TransportError, match=r"rig watchdog tripped.*fault code 0x01"):
             t.arm()
+        assert t.rig.summary()["watchdog"] == "enforce"
+
+
+def test_an_observing_watchdog_counts_a_silence_and_holds_the_voltage(plant_cfg):
+    """The default: the same silence (last command at 1 ms, the next at 8 ms) is one host
+    stall of exactly 7 ms; the rig stays ARMED, the coil holds 0.5 V through it, nothing is
+    latched, and the run goes on."""
+    with _virtual(plant_cfg, free_run=True) as t:
+        t.arm()
+        for _ in range(2):
+            f = t.read(0)
+            t.write(make_drive(f.seq, 0.5))
+        frames = [t.read(0) for _ in range(7)]
+        assert all(f.armed and not f.faulted for f in frames)
+        t.write(make_drive(frames[-1].seq, 0.3))  # at 8 ms
+        f = t.read(0)
+        t.write(make_drive(f.seq, 0.3))
+        sm = t.rig.sm
+        assert sm.state is RigState.ARMED and sm.faults == 0 and sm.watchdog_trips == 0
+        assert t.rig.record["upper_v"].tolist() == [0.0] + [0.5] * 8 + [0.3]
+        stalls = t.rig.summary()["host_stalls"]
+        assert stalls["count"] == 1 and stalls["longest_ms"] == 7.0
+        assert stalls["first"] == [{"at_s": 0.001, "rig_cycle": 1, "silence_ms": 7.0}]
+        assert stalls["message"] == ("1 host stall longer than the rig's 5 ms watchdog "
+                                     "(longest 7.0 ms): a physical rig would have cut the coils")
+        # a silence that the session's end cuts short is counted too
+        for _ in range(6):
+            t.read(0)
+        t.disarm()
+        assert t.rig.summary()["host_stalls"]["count"] == 2
+        assert sm.state is RigState.IDLE
+
+
+def test_a_silence_shorter_than_the_watchdog_is_no_stall(plant_cfg):
+    with _virtual(plant_cfg, free_run=True) as t:
+        t.arm()
+        f = t.read(0)
+        t.write(make_drive(f.seq, 0.5))  # at 0 ms
+        for _ in range(4):
+            f = t.read(0)
+        t.write(make_drive(f.seq, 0.5))  # at 4 ms: 4 ms of silence
+        assert t.rig.summary()["host_stalls"]["count"] == 0
 
 
 def test_watchdog_a_host_that_stalls_in_real_time(plant_cfg):
-    """A 20 ms stall between read and write: the next read integrates under the held voltage
-    up to last write + 5 ms and at 0 V after; the frame is FAULTED with WATCHDOG. (Tried up
-    to three times: a host hiccup before the stall would trip the watchdog on its own.)"""
-    for _ in range(3):
-        with _virtual(plant_cfg) as t:
-            t.arm()
-            f = t.read(0)
-            t.write(make_drive(f.seq, 0.4))
-            deadline = t.rig.sm.deadline_ns
-            f = t.read(0)
-            if f.faulted:
-                continue
-            time.sleep(0.020)  # the host stalls in the cycle: its write comes 20 ms late
-            t.write(make_drive(f.seq, 0.4))
-            f2 = t.read(0)
-            if t.rig.sm.trip_ns != deadline:  # a command between fed it first
-                deadline = t.rig.sm.trip_ns
-            break
-    else:
-        pytest.skip("the host kept stalling before the stall under test")
+    """A drill (the watchdog acts from frame 1; before it, a stall of the machine would only
+    be counted): a 20 ms stall between read and write; the next read integrates under the
+    held voltage up to the deadline and at 0 V after; the frame is FAULTED with WATCHDOG."""
+    with VirtualTransport(plant_cfg, drill_at=1) as t:
+        t.arm()
+        f = t.read(0)
+        t.write(make_drive(f.seq, 0.4))
+        f = t.read(0)  # frame 1: from here the watchdog acts
+        deadline = t.rig.sm.deadline_ns
+        assert t.rig.sm.watchdog_acts and f.armed
+        time.sleep(0.020)  # the host stalls in the cycle: its write comes 20 ms late
+        t.write(make_drive(f.seq, 0.4))
+        f2 = t.read(0)
     sm = t.rig.sm
     assert f2.faulted and not f2.armed and f2.fault_code == WATCHDOG
     assert sm.state is RigState.FAULTED and sm.trip_ns == deadline
