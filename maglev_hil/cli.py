@@ -25,11 +25,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     name = argv[0] if argv and argv[0] in COMMANDS and argv[0] != "run" else "run"
     rest = argv[1:] if name != "run" else argv
-    module = importlib.import_module(COMMANDS[name])
-    parser = Parser(prog=PROG if name == "run" else f"{PROG} {name}",
-                    description=module.DESCRIPTION)
-    module.add_arguments(parser)
-    try:
+    try:  # (a Ctrl-C while the command's modules load is no traceback either)
+        module = importlib.import_module(COMMANDS[name])
+        parser = Parser(prog=PROG if name == "run" else f"{PROG} {name}",
+                        description=module.DESCRIPTION)
+        module.add_arguments(parser)
         return module.main(parser.parse_args(rest))
     except ConfigError as exc:
         return fail(str(exc))

@@ -192,4 +192,18 @@ def preflight_warning(max_latency_s: float, watchdog_s: float) -> str | None:
     if max_latency_s <= watchdog_s / 2:
         return None
     return (f"pre-flight: wake-up latency reached {max_latency_s * 1e3:.2f} ms, more than "
-            f"half the rig's {watchdog_s * 1e3:g} ms watchdog; see docs/realtime.md")
+            f"half the rig's {watchdog_s * 1e3:g} ms watchdog: this machine could not drive a "
+            f"physical rig with that watchdog now; see docs/realtime.md")
+
+
+def preflight_line(max_latency_s: float, watchdog_s: float, window_s: float) -> str:
+    """The pre-flight's one line: the warning when the latency exceeds half the watchdog,
+    else what it saw and what so short a look cannot see (a stall that comes every few
+    seconds is seldom in it; the run's own summary counts every one)."""
+    warning = preflight_warning(max_latency_s, watchdog_s)
+    if warning is not None:
+        return warning
+    return (f"pre-flight: worst wake-up {max_latency_s * 1e3:.2f} ms in {window_s:g} s, within "
+            f"half the rig's {watchdog_s * 1e3:g} ms watchdog: a physical rig could be driven, "
+            f"as far as {window_s:g} s shows (a stall that comes every few seconds is seldom "
+            f"in so short a look; the summary counts the run's own)")

@@ -105,9 +105,11 @@ def test_a_closed_stdout_is_no_broken_pipe_traceback():
 def test_a_second_ctrl_c_is_no_traceback_and_the_log_is_complete(tmp_path: Path):
     log = tmp_path / "run.npz"
     p = subprocess.Popen([sys.executable, "-m", "maglev_hil", "--transport", "virtual",
-                          "--duration", "20", "--no-rt", "--log", str(log)],
+                          "--free-run", "--duration", "600", "--progress", "--log", str(log)],
                          stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    time.sleep(2.0)
+    assert p.stderr is not None
+    while "cycles" not in (line := p.stderr.readline()):  # the loop runs: a progress line
+        assert line, "the run ended before its first progress line"
     p.send_signal(signal.SIGINT)
     time.sleep(0.01)
     p.send_signal(signal.SIGINT)
@@ -166,3 +168,24 @@ def test_a_safety_config_wider_than_the_plant_or_the_watchdog_exits_2(tmp_path: 
         r = cli("--transport", "virtual", "--free-run", "--duration", "0.1", "--safety", f)
         assert r.returncode == exitcodes.BAD_INPUT and str(f) in one_error_line(r)
         assert r.stdout == ""
+
+
+def test_ctrl_c_during_start_up_arms_nothing_and_is_no_traceback(tmp_path: Path):
+    """SIGINT while the pre-flight check runs (after the real-time set-up's last line, before
+    Arm): one line saying nothing was armed, exit 0, no traceback, no summary."""
+    log = tmp_path / "run.npz"
+    p = subprocess.Popen([sys.executable, "-m", "maglev_hil", "--transport", "virtual",
+                          "--duration", "5", "--log", str(log)],
+                         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    assert p.stderr is not None
+    seen = []
+    while not (line := p.stderr.readline()).startswith("rt: gc"):  # the pre-flight is next
+        assert line, f"the run ended before its real-time set-up: {seen}"
+        seen.append(line)
+    p.send_signal(signal.SIGINT)
+    out, err = p.communicate(timeout=60)
+    assert p.returncode == exitcodes.OK, err
+    assert "Traceback" not in err and "KeyboardInterrupt" not in err
+    assert ("maglev-hil: stopped during start-up (SIGINT): nothing was armed, the coils were "
+            "never driven") in err.splitlines()
+    assert out == ""

@@ -9,7 +9,7 @@ import time
 import pytest
 
 from maglev_hil.loop import DEFAULT_SPIN_NS
-from maglev_hil.realtime import preflight_latency, preflight_warning
+from maglev_hil.realtime import preflight_latency, preflight_line, preflight_warning
 
 WATCHDOG_S = 5e-3
 
@@ -44,7 +44,16 @@ def test_no_warning_up_to_half_the_watchdog(latency_s):
 def test_warning_line_above_half_the_watchdog():
     line = preflight_warning(3.2e-3, WATCHDOG_S)
     assert line == ("pre-flight: wake-up latency reached 3.20 ms, more than half the rig's "
-                    "5 ms watchdog; see docs/realtime.md")
+                    "5 ms watchdog: this machine could not drive a physical rig with that "
+                    "watchdog now; see docs/realtime.md")
+    assert preflight_line(3.2e-3, WATCHDOG_S, 0.5) == line
+
+
+def test_preflight_line_says_what_it_saw_and_what_it_cannot_see():
+    line = preflight_line(2.1e-4, WATCHDOG_S, 0.5)
+    assert line.startswith("pre-flight: worst wake-up 0.21 ms in 0.5 s, within half the rig's "
+                           "5 ms watchdog: a physical rig could be driven")
+    assert "seldom" in line and "\n" not in line
     assert "\n" not in line
 
 

@@ -57,6 +57,8 @@ DESCRIPTION = ("Run the 1 ms control loop against a rig (the main job). Other co
 #: locked in memory under --rt), so 1e7 slots (2.8 h at 1 kHz) cost 360 MB.
 MAX_SLOTS = 10_000_000
 MAX_RATE_HZ = 1e6
+#: How long the pre-flight check measures wake-up latency before arming [s].
+PREFLIGHT_S = 0.5
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -306,11 +308,51 @@ def _connect(args: argparse.Namespace, transport: Any) -> int | None:
     return None
 
 
+class _Stop:
+    """SIGINT/SIGTERM from the first moment of the main job: during start-up a request to
+    stop before arming (`reason`); once the loop runs, the loop's stop request."""
+
+    def __init__(self) -> None:
+        self.reason = ""
+        self.loop: ControlLoop | None = None
+
+    def __call__(self, signum: int, frame: FrameType | None) -> None:
+        name = signal.Signals(signum).name
+        if self.loop is not None:
+            self.loop.request_stop(name)  # later signals: the same request
+        elif not self.reason:
+            self.reason = name
+
+    def hand_to(self, loop: ControlLoop) -> None:
+        """From now on a signal stops the loop (one that came just before: at once)."""
+        self.loop = loop
+        if self.reason:
+            loop.request_stop(self.reason)
+
+
 def main(args: argparse.Namespace) -> int:
     """The main job; returns the exit status."""
+    stop = _Stop()
+    old_handlers = {s: signal.signal(s, stop) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        return _run(args, stop)
+    finally:
+        for s, h in old_handlers.items():
+            signal.signal(s, h)
+
+
+def _stopped_in_start_up(stop: _Stop) -> int:
+    print(f"maglev-hil: stopped during start-up ({stop.reason}): nothing was armed, the coils "
+          f"were never driven", file=sys.stderr, flush=True)
+    return exitcodes.OK
+
+
+def _run(args: argparse.Namespace, stop: _Stop) -> int:
     parts = _build(args)
     if isinstance(parts, int):
         return parts
+    if stop.reason:
+        return _stopped_in_start_up(stop)
     transport = parts.transport
     show = sys.stderr.isatty() if args.progress is None else args.progress
     # the logging process is forked before the link is opened and before any real-time step,
@@ -324,54 +366,60 @@ def main(args: argparse.Namespace) -> int:
     loop = ControlLoop(transport, parts.estimator, parts.controller, supervisor, recorder.push,
                        parts.period_s, parts.n_slots, free_run=transport.free_run,
                        spin_ns=int(args.spin_us * 1e3), drive=not args.dry_run)
-
-    def on_signal(signum: int, frame: FrameType | None) -> None:
-        loop.request_stop(signal.Signals(signum).name)  # later signals: the same request
-
-    old_handlers = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     rt: RealtimeSession | None = None
     preflight: dict[str, Any] | None = None
+    armed = False
     try:
-        try:
-            if args.rt and not transport.free_run:
-                rt = setup_realtime(args.rt_priority, args.cpu, helper_tids=(recorder.pid,))
-            if not transport.free_run:  # measured before arming: an armed rig wants commands
-                preflight = _preflight(args.spin_us, transport.watchdog_s)
-            if not args.dry_run:
-                transport.arm()
-        except TransportError as exc:
-            if rt is not None:
-                rt.restore()
-            transport.close()
-            recorder.close()
-            return fail(str(exc), exitcodes.TRANSPORT_ERROR)
-        try:
-            result = loop.run()
-        finally:
-            # disarm at once: the real-time restore can take longer than the rig's watchdog
-            transport.disarm()
-            if rt is not None:
-                rt.restore()
-            transport.close()
-            log = recorder.close(_extras(loop, transport))
-        summary = report.build(args, parts, loop, result, supervisor, transport, log, rt,
-                               preflight)
-        report.emit(summary, args.json)
-        return report.status(summary, supervisor, log, args, loop)
+        if not stop.reason and args.rt and not transport.free_run:
+            rt = setup_realtime(args.rt_priority, args.cpu, helper_tids=(recorder.pid,))
+        if not stop.reason and not transport.free_run:
+            # measured before arming: an armed rig wants commands
+            preflight = _preflight(args.spin_us, transport.watchdog_s)
+        if not stop.reason and not args.dry_run:
+            transport.arm()
+            armed = True
+    except TransportError as exc:
+        _abandon(rt, transport, recorder)
+        return fail(str(exc), exitcodes.TRANSPORT_ERROR)
+    if stop.reason and not armed:
+        _abandon(rt, transport, recorder)
+        return _stopped_in_start_up(stop)
+    stop.hand_to(loop)
+    try:
+        result = loop.run()
     finally:
-        for s, h in old_handlers.items():
-            signal.signal(s, h)
+        # disarm at once: the real-time restore can take longer than the rig's watchdog
+        transport.disarm()
+        if rt is not None:
+            rt.restore()
+        transport.close()
+        log = recorder.close(_extras(loop, transport))
+    summary = report.build(args, parts, loop, result, supervisor, transport, log, rt,
+                           preflight)
+    report.emit(summary, args.json)
+    return report.status(summary, supervisor, log, args, loop)
+
+
+def _abandon(rt: RealtimeSession | None, transport: Any, recorder: Recorder) -> None:
+    """Undo start-up before the loop ran: real-time steps, the link (disarmed), the logging
+    process."""
+    if rt is not None:
+        rt.restore()
+    transport.close()
+    recorder.close()
 
 
 def _preflight(spin_us: float, watchdog_s: float) -> dict[str, Any] | None:
-    """0.5 s of measured wake-up latency before arming; one warning line if it exceeds half
-    the rig's watchdog (see docs/realtime.md)."""
+    """PREFLIGHT_S of measured wake-up latency before arming: one line on stderr, a warning
+    if it exceeds half the rig's watchdog (see docs/realtime.md)."""
     try:
-        from maglev_hil.realtime import preflight_latency, preflight_warning
+        from maglev_hil.realtime import preflight_latency, preflight_line, preflight_warning
     except ImportError:
         return None
-    worst_s = preflight_latency(0.5, spin_ns=int(spin_us * 1e3))
+    worst_s = preflight_latency(PREFLIGHT_S, spin_ns=int(spin_us * 1e3))
     warning = preflight_warning(worst_s, watchdog_s)
-    if warning is not None:
-        print(f"maglev-hil: warning: {warning}", file=sys.stderr, flush=True)
-    return {"max_wake_latency_us": worst_s * 1e6, "warning": warning}
+    line = preflight_line(worst_s, watchdog_s, PREFLIGHT_S)
+    print(f"maglev-hil: warning: {line}" if warning else line, file=sys.stderr, flush=True)
+    return {"max_wake_latency_us": worst_s * 1e6, "window_s": PREFLIGHT_S,
+            "rig_watchdog_ms": watchdog_s * 1e3, "could_drive_rig": warning is None,
+            "warning": warning}

@@ -57,8 +57,7 @@ def build(args: Any, parts: Any, loop: Any, result: Any, supervisor: Any, transp
         "telemetry": telemetry_summary(getattr(log, "reports", []),
                                        getattr(log, "close_s", None)),
         "link": transport.stats.to_dict(),
-        "rig": transport.rig.summary() if hasattr(transport, "rig") else (
-            transport.rig_report() if hasattr(transport, "rig_report") else None),
+        "rig": transport.rig_report() if hasattr(transport, "rig_report") else None,
         "realtime": rt.to_dict() if rt is not None else [],
         "preflight": preflight,
     }
@@ -118,26 +117,60 @@ def _fmt(v: Any, scale: float = 1.0, unit: str = "", prec: str = ".4g") -> str:
     return "n/a" if v is None else f"{v * scale:{prec}}{unit}"
 
 
+def _residual_line(m: dict) -> str:
+    """The residual's figures and their window, or why there are none."""
+    w = m.get("residual_window_s")
+    if w is None:
+        why = ("never settled" if m.get("settling_time_s") is None
+               else "settled too close to the end of the run")
+        return f"  mean residual     n/a ({why})"
+    return (f"  mean residual     {_fmt(m.get('mean_residual_m'), 1, ' m')}   "
+            f"std {_fmt(m.get('std_residual_m'), 1, ' m')}   "
+            f"(measured, {w[0]:.4g}..{w[1]:.4g} s)")
+
+
+def _energy_line(m: dict) -> str:
+    e = _fmt(m.get("energy_j"), 1, " J")
+    if m.get("energy_j") is not None and m.get("trajectory_source") == "measured":
+        e += "   (from the measured position: sensor noise can make it negative)"
+    return f"  energy            {e}"
+
+
+def _stall_line(rig: dict | None, t: dict) -> str | None:
+    """What the host's stalls meant for the rig: counted by a virtual rig that observes,
+    or the worst wake-up against a real rig's watchdog."""
+    if not rig or rig.get("watchdog") != "observe":
+        return None
+    stalls = rig.get("host_stalls") or {}
+    if stalls.get("message"):
+        return f"  host stalls       {stalls['message']}"
+    return (f"  host stalls       none longer than the rig's {rig['watchdog_ms']} ms watchdog"
+            if t["cycles"] else None)
+
+
 def human(s: dict) -> str:
     """The summary as a few aligned lines."""
     r, t, m, lg = s["run"], s["timing"], s["metrics"] or {}, s["log"]
-    pe, cu = t["period_error_us"], t["compute_us"]
+    pe, cu, wl = t["period_error_us"], t["compute_us"], t["wake_latency_us"]
     faults = s["safety"]["faults"]
     lines = [
         f"{r['controller']} on {r['transport']} at {r['rate_hz']:g} Hz, {t['cycles']} cycles "
         f"({r['stopped_by']}){', free-run' if r['free_run'] else ''}"
         f"{', dry run' if r['dry_run'] else ''}",
         f"  settling time     {_fmt(m.get('settling_time_s'), 1, ' s')}",
-        f"  mean residual     {_fmt(m.get('mean_residual_m'), 1, ' m')}   "
-        f"std {_fmt(m.get('std_residual_m'), 1, ' m')}   (measured, 8..10 s)",
-        f"  energy            {_fmt(m.get('energy_j'), 1, ' J')}",
+        _residual_line(m),
+        _energy_line(m),
         f"  period error [us] p50 {_fmt(pe['p50'])}  p99 {_fmt(pe['p99'])}  "
         f"p99.9 {_fmt(pe['p999'])}  max {_fmt(pe['max'])}",
+        f"  wake-up [us]      p50 {_fmt(wl['p50'])}  p99 {_fmt(wl['p99'])}  "
+        f"max {_fmt(wl['max'])}   (later than the deadline)",
         f"  compute [us]      p50 {_fmt(cu['p50'])}  p99 {_fmt(cu['p99'])}  "
         f"max {_fmt(cu['max'])}",
         f"  deadline misses   {t['deadline_misses']} (skipped cycles {t['skipped_cycles']})",
-        f"  safety            {faults[0]['message'] if faults else 'no fault'}",
     ]
+    if (stall := _stall_line(s.get("rig"), t)) is not None:
+        lines.append(stall)
+    lines.append(f"  safety            {faults[0]['message'] if faults else 'no fault'}")
     if lg["file"] is not None:
         done = "not complete" if lg["error"] or lg["rows_lost"] else "written"
         lines.append(f"  log               {lg['file']} ({lg['rows']} rows, {done})")

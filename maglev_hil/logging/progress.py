@@ -29,9 +29,11 @@ class ProgressLine:
         self._next = now + INTERVAL_S
         self._last_cycle = cycle = int(row["cycle"])
         skipped = int(row["slot"]) - cycle
+        y = float(row["y_m"])
+        # a cycle without a usable sample (a fault, a missing frame) has no reading to show
+        x1 = f"{y * 1e3:+8.4f} mm" if y == y else "     n/a   "
         text = (f"t {float(row['t_s']):6.2f}/{self.duration_s:g} s  cycles {cycle + 1:7d}  "
-                f"skipped {skipped}  x1 {float(row['y_m']) * 1e3:+8.4f} mm  "
-                f"u {float(row['u_cmd_v']):+7.4f} V")
+                f"skipped {skipped}  x1 {x1}  u {float(row['u_cmd_v']):+7.4f} V")
         try:
             sys.stderr.write(("\r" + text) if self.tty else (text + "\n"))
             sys.stderr.flush()

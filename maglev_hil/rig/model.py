@@ -401,6 +401,7 @@ class Rig:
             "missed_commands": sm.missed_commands,
             "frames": self.frames,
             "cycles": self.record.n,
+            "status": {},
         }
 
 

@@ -21,7 +21,13 @@ from array import array
 from dataclasses import dataclass, field
 from typing import Any, NamedTuple
 
-from firmware_protocol import PROTOCOL_VERSION_MAJOR, WATCHDOG_DEFAULT_MS, SensorStatus
+from firmware_protocol import (
+    PROTOCOL_VERSION_MAJOR,
+    WATCHDOG_DEFAULT_MS,
+    Fault,
+    RigState,
+    SensorStatus,
+)
 
 #: The protocol version this host speaks; ``open()`` refuses a rig reporting another major.
 PROTOCOL_VERSION = PROTOCOL_VERSION_MAJOR
@@ -113,6 +119,32 @@ class RigInfo:
     firmware: str
     status: int
     fault_code: int = 0
+
+
+#: The keys of the summary's `rig` object, the same on every transport (docs/json-summary.md):
+#: what a backend does not know is None.
+RIG_SUMMARY_KEYS = ("protocol", "state", "faults", "fault_names", "watchdog_ms", "watchdog",
+                    "watchdog_trips", "watchdog_trip_s", "host_stalls", "missed_commands",
+                    "frames", "cycles", "status")
+
+
+def rig_summary(**fields: Any) -> dict[str, Any]:
+    """The `rig` object of a run's summary: RIG_SUMMARY_KEYS in order, None where not given;
+    `state` as its name in lower case and `fault_names` from `faults` (firmware_protocol's
+    RigState and Fault)."""
+    unknown = set(fields) - set(RIG_SUMMARY_KEYS)
+    if unknown:
+        raise ValueError(f"not rig summary keys: {sorted(unknown)}")
+    out = dict.fromkeys(RIG_SUMMARY_KEYS)
+    out.update(fields)
+    state = out["state"]
+    if state is not None and not isinstance(state, str):
+        out["state"] = (RigState(state).name.lower() if state in set(RigState)
+                        else f"unknown ({state})")
+    faults = out["faults"]
+    if faults is not None:
+        out["fault_names"] = [f.name.lower() for f in Fault if faults & f]
+    return out
 
 
 #: Round-trip histogram range: 1 us bins up to this many microseconds.

@@ -55,6 +55,7 @@ from maglev_hil.transport.base import (
     Transport,
     TransportError,
     TransportOptions,
+    rig_summary,
 )
 
 _NAN = math.nan
@@ -163,6 +164,11 @@ class VirtualTransport(Transport):
                    parse_injections(opts.inject), opts.model_latency)
 
     # -- the rig's state, for tests and summaries ------------------------------------------
+    def rig_report(self) -> dict[str, Any]:
+        """The rig's side of the run (the summary's `rig`, the same keys as a wire rig's)."""
+        return rig_summary(protocol=f"{PROTOCOL_VERSION}.{PROTOCOL_VERSION_MINOR}",
+                           **self.rig.summary())
+
     def truth(self) -> tuple[float, float] | None:
         rig = self.rig
         return rig.x1, rig.x2

@@ -53,6 +53,7 @@ from maglev_hil.transport.base import (
     Transport,
     TransportError,
     TransportOpenError,
+    rig_summary,
 )
 from maglev_hil.transport.codec import (
     WATCHDOG_MAX_MS,
@@ -455,8 +456,14 @@ class WireTransport(Transport):
         self._fresh = SensorSample(seq & 0xFFFF, t_us, x1, x1b, status, faults, rx_ns)
 
     def rig_report(self) -> dict[str, Any]:
-        """The rig as the link reported it: version, state, faults, its Status pages."""
-        return {"protocol": None if self.rig_version is None
-                else version_line(*self.rig_version),
-                "state": self.rig_state, "faults": self.rig_faults,
-                "status": dict(self.rig_status)}
+        """The rig as the link reported it: version, state, faults, its Status pages (the
+        summary's `rig`, the same keys as the virtual rig's; what the pages did not say is
+        None). A real rig's watchdog always acts."""
+        st = self.rig_status
+        return rig_summary(
+            protocol=None if self.rig_version is None else version_line(*self.rig_version),
+            state=self.rig_state, faults=self.rig_faults,
+            watchdog_ms=st.get("watchdog_ms", self.watchdog_ms if self.codec.session
+                               else None),
+            watchdog="enforce", watchdog_trips=st.get("watchdog_trips"),
+            missed_commands=st.get("missed_commands"), status=dict(st))
