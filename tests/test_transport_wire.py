@@ -236,3 +236,38 @@ def test_extended_and_remote_frames_never_reach_the_controller():
         t.close()
     bus.shutdown()
     assert t.stats.bad_frames == {"unknown_type": 1}
+
+
+def test_an_arm_that_fails_after_it_was_sent_is_followed_by_disarm():
+    """The rig answers Arm OK but sends no frame (silent from frame 0): the host gives up
+    with one line and sends Disarm, so the rig is IDLE again, not left ARMED for its
+    watchdog to trip."""
+    with RigThread(SerialPort(None), watchdog_ms=WD_MS, inject={"silence": 0}) as rig:
+        t = SerialTransport(rig.port.path, period_s=1e-3, watchdog_ms=WD_MS)
+        t.open()
+        with pytest.raises(TransportError, match="sent no armed frame") as err:
+            t.arm(timeout_s=0.02)  # a wait shorter than the rig's watchdog
+        assert "\n" not in str(err.value)
+        time.sleep(2 * WD_MS / 1e3)  # past the rig's watchdog, had it been left armed
+        t.close()
+        ep = rig.endpoint
+    assert ep.controls["arm"] == 1 and ep.controls["disarm"] == 1
+    assert ep.rig.sm.state.name == "IDLE" and ep.rig.sm.watchdog_trips == 0
+
+
+def test_a_latched_fault_is_cleared_on_request_and_the_rig_arms_again():
+    with RigThread(SerialPort(None), watchdog_ms=WD_MS, inject={"rig-fault": 5}) as rig:
+        t = SerialTransport(rig.port.path, period_s=1e-3, watchdog_ms=WD_MS)
+        while rig.rig.frames <= 5:  # the rig latches its fault at its 5th frame
+            time.sleep(0.005)
+        info = t.open()
+        assert info.status & 0x2 and info.fault_code == 0x10
+        with pytest.raises(TransportError, match="faulted.*bad stream"):
+            t.arm()
+        t.clear_fault()
+        t.arm()
+        got = _cycles(t, 20)
+        assert len(got) >= 15 and all(s.armed and not s.faulted for s in got)
+        t.close()
+        ep = rig.endpoint
+    assert ep.controls["clear_fault"] == 1 and ep.controls["arm"] == 2

@@ -88,6 +88,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                    type=finite_float(lambda v: v >= 0.0, "must be >= 0"),
                    help="spin this long before each deadline instead of sleeping "
                         f"(default: {DEFAULT_SPIN_NS / 1e3:g})")
+    g.add_argument("--clear-fault", action="store_true",
+                   help="if the rig reports a latched fault at connect, say which, send "
+                        "ClearFault and go on to arm (default: refuse to arm, exit 4); see "
+                        "docs/rig.md")
     g.add_argument("--dry-run", action="store_true",
                    help="read and check the sensors without arming or driving the coils")
     g.add_argument("--json", action="store_true",
@@ -301,10 +305,19 @@ def _connect(args: argparse.Namespace, transport: Any) -> int | None:
         transport.close()
         return fail(str(exc), exitcodes.TRANSPORT_ERROR)
     if info.status & STATUS_FAULTED:
-        transport.close()
-        return fail(f"{args.transport}: the rig is faulted at connect: "
-                    f"{rig_faults.describe(info.fault_code)}; not arming",
-                    exitcodes.TRANSPORT_ERROR)
+        what = rig_faults.describe(info.fault_code)
+        if not args.clear_fault:
+            transport.close()
+            return fail(f"{args.transport}: the rig is faulted at connect: {what}; not arming "
+                        f"(--clear-fault clears it, once its cause is dealt with)",
+                        exitcodes.TRANSPORT_ERROR)
+        print(f"maglev-hil: the rig is faulted at connect: {what}; clearing it "
+              f"(--clear-fault)", file=sys.stderr, flush=True)
+        try:
+            transport.clear_fault()
+        except TransportError as exc:
+            transport.close()
+            return fail(str(exc), exitcodes.TRANSPORT_ERROR)
     return None
 
 

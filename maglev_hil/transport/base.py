@@ -268,6 +268,12 @@ class Transport(ABC):
         self._check_open()
         self._arm(timeout_s)
 
+    def clear_fault(self) -> None:
+        """Clear the rig's latched fault (ClearFault): the rig returns to IDLE and may be
+        armed again; TransportError if it stays faulted."""
+        self._check_open()
+        self._clear_fault()
+
     def disarm(self) -> None:
         """Stop driving the coils; safe to call in any state."""
         if self._is_open:
@@ -370,6 +376,10 @@ class Transport(ABC):
     @abstractmethod
     def _arm(self, timeout_s: float) -> None:
         """Arm the rig and wait (up to timeout_s) until it reports armed."""
+
+    def _clear_fault(self) -> None:
+        """Send ClearFault and check that the rig is IDLE (a backend that cannot: an error)."""
+        raise TransportError(f"{self.name}: this transport cannot clear a rig fault")
 
     @abstractmethod
     def _disarm(self) -> None:

@@ -219,6 +219,12 @@ class VirtualTransport(Transport):
                                      f"{rig_faults.describe(rig.sm.faults)}")
             raise TransportError(f"virtual: cannot arm, the rig answers {result.name}")
 
+    def _clear_fault(self) -> None:
+        rig = self.rig
+        rig.clear_fault(self._rig_now())
+        if rig.sm.state is not RigState.IDLE:  # pragma: no cover - the model always clears
+            raise TransportError(f"virtual: the rig stays {rig.sm.state.name} after ClearFault")
+
     def _disarm(self) -> None:
         self.rig.disarm(self._rig_now())
 

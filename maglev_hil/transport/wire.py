@@ -92,6 +92,10 @@ _SENSOR, _REPLY, _STATUS = (int(MsgType.SENSOR_FRAME), int(MsgType.CONTROL_REPLY
                             int(MsgType.STATUS))
 
 
+class _ArmedByAnother(TransportError):
+    """Arm refused because another host's session runs (no Disarm follows: it is theirs)."""
+
+
 class WireTransport(Transport):
     """A rig behind a byte stream or a CAN bus (the backend moves the messages).
 
@@ -218,15 +222,31 @@ class WireTransport(Transport):
                 raise TransportError(f"{self.where}: the rig keeps a {wd.value} ms watchdog, "
                                      f"not the {self.watchdog_ms} ms asked for; not arming")
         reply = self._request(codec.arm_request())
-        if reply is None:
-            raise TransportError(f"{self.where}: no reply to Arm")
         try:
-            codec.accept_arm(reply)
-        except ArmRefusedError:
-            raise TransportError(f"{self.where}: the rig refuses Arm: "
-                                 f"{self._refusal(reply)}") from None
-        except ProtocolError as exc:
-            raise TransportError(f"{self.where}: bad Arm reply: {exc}") from None
+            if reply is None:
+                raise TransportError(f"{self.where}: no reply to Arm")
+            try:
+                codec.accept_arm(reply)
+            except ArmRefusedError:
+                if reply.state == _ARMED:  # another host's session: not ours to end
+                    raise _ArmedByAnother(f"{self.where}: the rig refuses Arm: "
+                                          f"{self._refusal(reply)}") from None
+                raise TransportError(f"{self.where}: the rig refuses Arm: "
+                                     f"{self._refusal(reply)}") from None
+            except ProtocolError as exc:
+                raise TransportError(f"{self.where}: bad Arm reply: {exc}") from None
+            self._await_armed(timeout_s)
+        except _ArmedByAnother:
+            raise
+        except TransportError:
+            # a late, lost or malformed reply may still have armed the rig for this host
+            with contextlib.suppress(TransportError):
+                self._request(codec.control(Opcode.DISARM), tries=1)
+            codec.end_session()
+            raise
+
+    def _await_armed(self, timeout_s: float) -> None:
+        """After the Arm reply: the first armed frame, then the phase (`_lock_phase`)."""
         wait_s = max(timeout_s, ARMED_FRAME_WAIT_S)
         end = time.monotonic_ns() + int(wait_s * 1e9)
         self._fresh = None
@@ -296,6 +316,15 @@ class WireTransport(Transport):
         if reply.result == Result.REFUSED:
             return f"{result} (the rig reports its sensor invalid?)"
         return result
+
+    def _clear_fault(self) -> None:
+        reply = self._request(self.codec.control(Opcode.CLEAR_FAULT))
+        if reply is None:
+            raise TransportError(f"{self.where}: no reply to ClearFault")
+        if reply.state != _IDLE:
+            raise TransportError(f"{self.where}: the rig is still "
+                                 f"{'faulted' if reply.state == _FAULTED else 'armed'} after "
+                                 f"ClearFault: {rig_faults.describe(reply.faults)}")
 
     def _disarm(self) -> None:
         codec = self.codec
