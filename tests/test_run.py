@@ -58,7 +58,7 @@ def test_a_real_time_run_covers_every_slot_and_its_plant_obeys_the_commands(tmp_
     timing did (a stall past the rig's watchdog is counted, not acted on); every slot is run
     or skipped; and the virtual rig's plant moved exactly as (10) under the voltages it
     recorded, between every two of its rows (stalls included). How close a real-time run
-    comes to `simulate` is timing, measured by tools/bench_loop.py, not asserted here."""
+    comes to `simulate` is timing, measured by tools/bench_first_command.py, not asserted here."""
     log_path = tmp_path / "rt.npz"
     proc, out = run_realtime(["--transport", "virtual", "--duration", "2", "--log",
                               str(log_path)])

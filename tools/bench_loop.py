@@ -46,7 +46,6 @@ Exit status: 0 when every check holds, 1 when one does not (or a side failed to 
 from __future__ import annotations
 
 import argparse
-import contextlib
 import json
 import math
 import os
@@ -62,6 +61,7 @@ from pathlib import Path
 from typing import Any, NoReturn
 
 import numpy as np
+from background_load import dead, start_load, stop_load
 
 ROOT = Path(__file__).resolve().parent.parent
 CONTROLLERS = ROOT / "configs" / "controllers"
@@ -73,15 +73,6 @@ LOAD_SETTLE_S = 0.5  # the busy processes start spinning before the first round
 MAX_LOAD = 64
 
 #: The busy process: dies with its parent (PR_SET_PDEATHSIG, SIGKILL), then spins.
-SPINNER = """\
-import ctypes, os, sys
-ctypes.CDLL(None).prctl(1, 9, 0, 0, 0)
-if os.getppid() != int(sys.argv[1]):
-    sys.exit()
-while True:
-    pass
-"""
-
 #: The bare loop: argv = slots period_ns spin_ns work_ns priority cpu out_file.
 #: Writes wake latency, interval and work time (int64 ns per executed cycle) to out_file,
 #: prints one JSON line (cycles, misses, skipped, the real-time steps that failed).
@@ -162,37 +153,9 @@ def _bad(msg: str) -> int:
 
 # -- the busy processes ---------------------------------------------------------------------------
 
-def start_load(n: int, cpus: set[int]) -> list[subprocess.Popen[bytes]]:
-    """N spinners pinned to `cpus`; the caller must stop them (`stop_load`) in a finally."""
-    procs: list[subprocess.Popen[bytes]] = []
-    try:
-        for _ in range(n):
-            p = subprocess.Popen([sys.executable, "-I", "-c", SPINNER, str(os.getpid())],
-                                 stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
-                                 stderr=subprocess.DEVNULL)
-            procs.append(p)
-            os.sched_setaffinity(p.pid, cpus)
-    except BaseException:
-        stop_load(procs)
-        raise
-    return procs
-
-
-def stop_load(procs: Sequence[subprocess.Popen[bytes]]) -> None:
-    """Kill and reap every spinner (never raises for one already gone)."""
-    for p in procs:
-        if p.poll() is None:
-            with contextlib.suppress(OSError):
-                p.kill()
-    for p in procs:
-        with contextlib.suppress(subprocess.TimeoutExpired):
-            p.wait(timeout=10)
-
-
 def check_load(procs: Sequence[subprocess.Popen[bytes]]) -> None:
-    dead = [p.pid for p in procs if p.poll() is not None]
-    if dead:
-        raise BenchError(f"busy process(es) {', '.join(map(str, dead))} exited; "
+    if gone := dead(procs):
+        raise BenchError(f"busy process(es) {', '.join(map(str, gone))} exited; "
                          "the load is not what was asked")
 
 
