@@ -155,8 +155,25 @@ def _check_args(args: argparse.Namespace) -> str | None:
     return None
 
 
+def _stall_before_write(transport: Any, at: int) -> None:
+    """The host-stall drill: the host sleeps HOST_STALL_S between cycle `at`'s read and its
+    write (the loop writes exactly once per cycle, so the at-th write is cycle `at`'s)."""
+    write = transport.write
+    writes = 0
+
+    def stalled_write(cmd: Any) -> None:
+        nonlocal writes
+        if writes == at:
+            time.sleep(HOST_STALL_S)
+        writes += 1
+        write(cmd)
+
+    transport.write = stalled_write
+
+
 class _WrappedController:
-    """A controller with a host-side injection from a given cycle on (drills and tests)."""
+    """A controller with a host-side injection from its `at`-th update on (drills and
+    tests: the cycle `at` when every cycle before it had a usable sample)."""
 
     def __init__(self, inner: Controller, kind: str, at: int) -> None:
         self.inner, self.kind, self.at, self.k = inner, kind, at, 0
@@ -170,10 +187,6 @@ class _WrappedController:
         k = self.k
         self.k = k + 1
         if k < self.at:
-            return u
-        if self.kind == "host-stall":
-            if k == self.at:
-                time.sleep(HOST_STALL_S)  # between this cycle's read and its write
             return u
         return math.nan if self.kind == "controller-nan" else CONTROLLER_BLOWUP_V
 
@@ -220,8 +233,11 @@ def _build(args: argparse.Namespace) -> _Parts | int:
         from maglev_hil.control.prearm import check as prearm_check
         prearm_check(cc, pc, period_s)  # PrearmError (a ValueError): one line, exit 2
         for kind, at in host.items():
-            controller = _WrappedController(controller, kind, at)
+            if kind != "host-stall":
+                controller = _WrappedController(controller, kind, at)
         transport = transport_class(args.transport).from_args(args, period_s, pc, rig)
+        if "host-stall" in host:
+            _stall_before_write(transport, host["host-stall"])
     except (UnknownTransportError, ValueError) as exc:
         return fail(str(exc))
     except TransportError as exc:
