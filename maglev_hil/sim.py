@@ -110,6 +110,7 @@ class RunSpec:
 
 
 def _steps(spec: RunSpec) -> int:
+    assert spec.period_s is not None, "a resolved spec"
     return int(round(spec.duration_s / spec.period_s)) + 1
 
 
@@ -123,6 +124,8 @@ def simulate(pc: PlantConfig, cc: ControllerConfig, spec: RunSpec | None = None,
     spec = (spec or RunSpec()).resolved(pc, cc)
     p, env = pc.params, pc.envelope
     period, sub = spec.period_s, spec.substeps
+    assert (period is not None and sub is not None and spec.noise_std_m is not None
+            and spec.x0 is not None), "resolved() fills every None in"
     true_fb = spec.feedback == "true"
     est = build_estimator(cc, pc, period, spec.noise_std_m)
     ctrl = build_controller(cc, pc, period, spec.discretization,
@@ -196,9 +199,13 @@ def simulate_batch(
     matches the single-run simulator to rounding. (A family of rigs that differ from the
     model: `simulate_family`.)
     """
+    from maglev_hil.control.estimators import KalmanEstimator
+
     spec = (spec or RunSpec()).resolved(pc, cc)
     p, env = pc.params, pc.envelope
     period, sub, m = spec.period_s, spec.substeps, len(seeds)
+    assert (period is not None and sub is not None and spec.noise_std_m is not None
+            and spec.x0 is not None), "resolved() fills every None in"
     est = build_estimator(cc, pc, period, spec.noise_std_m)
     ctrl = BatchPPI(build_controller(cc, pc, period, spec.discretization), m)
     feed = _feeds_bias(cc, est) and spec.feedback != "true"
@@ -233,7 +240,7 @@ def simulate_batch(
             xh, vh = est.step(y, u)
         if true_fb:
             xh, vh = x1, x2
-        u = ctrl.update(xh, vh, est.d if feed else None)
+        u = ctrl.update(xh, vh, est.d if feed and isinstance(est, KalmanEstimator) else None)
         rec["x1"][k], rec["x2"][k], rec["y"][k], rec["u"][k] = x1, x2, y, u
         x1, x2 = advance(x1, x2, u, period, p, sub)
     t = np.arange(n) * period
@@ -361,6 +368,8 @@ def simulate_family(
     m = len(seeds)
     rigs = rigs.columns(m)
     period, sub = spec.period_s, spec.substeps
+    assert (period is not None and sub is not None and spec.noise_std_m is not None
+            and spec.x0 is not None), "resolved() fills every None in"
     sensor = rig_sensor or pc.sensor
     est = build_estimator(cc, pc, period, spec.noise_std_m)
     if estimator_params is not None:
@@ -386,7 +395,7 @@ def simulate_family(
     rk = rigs.constants(p)
     n = _steps(spec)
     sigma = spec.noise_std_m
-    noise = sigma * noise_matrix(seeds, n) if noise else np.zeros((n, m))
+    noise_m = sigma * noise_matrix(seeds, n) if noise else np.zeros((n, m))
     q, delay = sensor.quantization_m, sensor.delay_samples
     x0 = spec.x0[0]
     band = 0.05 * abs(x0)
@@ -411,7 +420,8 @@ def simulate_family(
     f_prev = np.zeros(m)
     lag = rk["tau"] > 0.0
     force_k = rk["inv_ma"] * p.m_kg * np.asarray(rigs.m_scale, float)  # 1 / a_rig
-    series = {k: np.empty((n, keep)) for k in ("x1", "y", "u")} if keep else {}
+    series: dict[str, np.ndarray] = ({k: np.empty((n, keep)) for k in ("x1", "y", "u")}
+                                     if keep else {})
     for k in range(n):
         bad = alive & ~((np.abs(x1) <= env.x1_m) & (np.abs(x2) <= env.x2_mps))
         if bad.any():
@@ -420,7 +430,7 @@ def simulate_family(
             x1 = np.where(alive, x1, 0.0)
             x2 = np.where(alive, x2, 0.0)
             ue = np.where(alive, ue, 0.0)
-        y = x1 + noise[k]
+        y = x1 + noise_m[k]
         if q > 0.0:
             y = q * np.round(y / q)
         if delay:
@@ -432,7 +442,7 @@ def simulate_family(
             xh, vh = est.step(y, u)
         if true_fb:
             xh, vh = x1, x2
-        u = ctrl.update(xh, vh, est.d if feed else None)
+        u = ctrl.update(xh, vh, est.d if feed and isinstance(est, KalmanEstimator) else None)
         # metrics, on the fly
         if k:
             energy += f_prev * (x1 - x1_prev)

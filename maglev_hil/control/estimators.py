@@ -18,7 +18,7 @@ both run on plain floats with no allocation per sample.
 from __future__ import annotations
 
 import math
-from typing import Protocol
+from typing import Any, Protocol
 
 import numpy as np
 
@@ -132,7 +132,8 @@ class KalmanEstimator:
         q = np.outer(g, g) * accel_std**2 + np.diag([0.0, 0.0, bias_std**2])
         r = max(sigma_m, 1e-9) ** 2
         k = steady_state_gain(a, np.array([1.0, 0.0, 0.0]), q, r)
-        self.gain = (float(k[0]), float(k[1]), float(k[2]))
+        #: (k1, k2, k3): floats, or per-run arrays in a vectorised family (`sim.simulate_family`)
+        self.gain: tuple[Any, Any, Any] = (float(k[0]), float(k[1]), float(k[2]))
         self.x1 = math.nan
         self.x2 = 0.0
         self.d = 0.0
