@@ -21,7 +21,7 @@ import operator
 import struct
 from dataclasses import dataclass, fields
 from enum import IntEnum, IntFlag
-from typing import ClassVar
+from typing import Any, ClassVar
 
 from .errors import DecodeError, FieldRangeError, Reason
 
@@ -144,7 +144,7 @@ _INV_RES = 1.0 / POSITION_RESOLUTION_M
 _ARMED_FAULTED = int(SensorStatus.ARMED | SensorStatus.FAULTED)
 
 
-def _maker(cls: type, names: tuple[str, ...]):  # type: ignore[no-untyped-def]
+def _maker(cls: type, names: tuple[str, ...]):
     """A fast constructor for a frozen slots dataclass, for the decoders: sets the slots
     through their descriptors (no __init__, no object.__setattr__ lookups), about twice
     as fast. Only for values the decoder has already validated."""
@@ -153,7 +153,7 @@ def _maker(cls: type, names: tuple[str, ...]):  # type: ignore[no-untyped-def]
     if len(setters) == 5:
         s0, s1, s2, s3, s4 = setters
 
-        def make5(a, b, c, d, e):  # type: ignore[no-untyped-def]
+        def make5(a, b, c, d, e):
             o = new(cls)
             s0(o, a)
             s1(o, b)
@@ -183,7 +183,7 @@ def _range_error(msg: object) -> FieldRangeError:
             return FieldRangeError(name, field, value, lo, hi)
     extra = getattr(msg, "_extra_error", None)
     if extra is not None:
-        return extra()  # type: ignore[no-any-return]
+        return extra()
     return FieldRangeError(name, "?", None, 0, 0)  # pragma: no cover - fast path disagreed
 
 
@@ -822,7 +822,7 @@ def unpack_body(msg_type: int, body: bytes) -> Message:
     unpack = _BY_TYPE.get(msg_type)  # type: ignore[call-overload]
     if unpack is None:
         raise DecodeError(Reason.UNKNOWN_TYPE, f"message type {msg_type}")
-    return unpack(body)  # type: ignore[no-any-return]
+    return unpack(body)
 
 
 def message_counter(msg: Message) -> int:
@@ -847,4 +847,5 @@ def legal_fields(cls: type[Message], values: dict[str, int]) -> dict[str, int]:
 def message_from_fields(name: str, values: dict[str, int]) -> Message:
     """Inverse of :func:`message_fields` given the class name (used by the vector tools)."""
     cls = {c.__name__: c for c in MESSAGE_CLASSES}[name]
-    return cls(**values)  # type: ignore[no-any-return]
+    kwargs: dict[str, Any] = values  # the class is chosen at run time; a bool field comes as 0/1
+    return cls(**kwargs)

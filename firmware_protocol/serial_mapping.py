@@ -67,7 +67,7 @@ def decode_serial_frame(frame: bytes, session: int = 0) -> Message:
     unpack = UNPACK_BY_TYPE.get(raw[0])
     if unpack is None:
         raise DecodeError(Reason.UNKNOWN_TYPE, f"message type {raw[0]}")
-    return unpack(raw[1:-2])  # type: ignore[operator, no-any-return]
+    return unpack(raw[1:-2])  # type: ignore[operator]
 
 
 class StreamDecoder:
