@@ -71,8 +71,8 @@ def _key_text(key: Any) -> str:
 
 # libyaml's parser when PyYAML has it (events at C speed), with the composer in Python always,
 # so that every node passes the bounds; the pure-Python SafeLoader otherwise
-_LOADER_BASES: tuple[type, ...] = ((Composer, yaml.CSafeLoader) if yaml.__with_libyaml__
-                                   else (yaml.SafeLoader,))
+_LOADER_BASES: tuple[type[Any], ...] = ((Composer, yaml.CSafeLoader) if yaml.__with_libyaml__
+                                        else (yaml.SafeLoader,))
 
 
 class _BoundedLoader(*_LOADER_BASES):  # type: ignore[misc]

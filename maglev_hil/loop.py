@@ -43,7 +43,8 @@ DEFAULT_SPIN_NS = 200_000
 
 
 class Controller(Protocol):
-    z: float  # the integrator state, recorded every cycle
+    @property
+    def z(self) -> float: ...  # the integrator state, recorded every cycle (read only)
 
     def update(self, x1: float, x2: float) -> float: ...
 

@@ -18,6 +18,7 @@ from __future__ import annotations
 import contextlib
 import ctypes
 import ctypes.util
+import functools
 import gc
 import math
 import os
@@ -109,7 +110,7 @@ def setup_realtime(priority: int = 80, cpu: int | None = None,
         if helper_tids and others:
             for tid in helper_tids:
                 os.sched_setaffinity(tid, others)
-                s._undo.append(lambda tid=tid: os.sched_setaffinity(tid, old_cpus))
+                s._undo.append(functools.partial(os.sched_setaffinity, tid, old_cpus))
             step("helper threads", True, f"{len(helper_tids)} moved to CPU "
                  f"{','.join(map(str, sorted(others)))}")
     except (AttributeError, OSError, ValueError) as exc:

@@ -85,7 +85,8 @@ def save(rows: np.ndarray, path: str | Path,
     if suffix == ".npz":
         tmp = p.with_name(p.name + ".part")
         with open(tmp, "wb") as fh:
-            np.savez(fh, **{n: rows[n] for n in NAMES}, **dict(extra or {}))
+            # numpy's stub: mypy matches a **dict against savez's allow_pickle: bool too
+            np.savez(fh, **{n: rows[n] for n in NAMES}, **dict(extra or {}))  # type: ignore[arg-type]
         tmp.replace(p)
     elif suffix == ".csv":
         with open(p, "w", newline="", encoding="utf-8") as fh:

@@ -209,7 +209,7 @@ def _reproduce(out_dir: str | Path, runs: int) -> int:
     # -- sampled at 1 ms, true state: explicit vs implicit ---------------------------------
     panels = []
     for letter, name in zip("abc", cc, strict=True):
-        row = {}
+        row: dict[str, dict[str, Any]] = {}
         for disc in ("explicit", "implicit"):
             rec = simulate(pc, cc[name], RunSpec(duration_s=1.0, feedback="true",
                                                  discretization=disc))

@@ -37,6 +37,7 @@ from maglev_hil.config import (
     ConfigError,
     ControllerConfig,
     PlantConfig,
+    Schema,
     SensorConfig,
     _validate,
     load_controller,
@@ -63,7 +64,7 @@ POINT_PARAMS = ("noise_std_m", "quantization_m", "delay_samples", "model_delay_s
                 "bias_std", "feed_bias", "gain_scale")
 PARAMS = RIG_PARAMS + POINT_PARAMS
 
-STUDY_SCHEMA = {
+STUDY_SCHEMA: Schema = {
     "name": (str, None, REQUIRED),
     "plant": (str, None, "paper"),
     "controllers": (list, None, REQUIRED),
@@ -82,8 +83,9 @@ STUDY_SCHEMA = {
     "sweeps": (list, None, []),
     "family": (dict, None, None),
 }
-CONTROLLER_ENTRY = {"config": (str, None, REQUIRED), "name": ((str, type(None)), None, None),
-                    "feed_bias": (bool, None, None)}
+CONTROLLER_ENTRY: Schema = {"config": (str, None, REQUIRED),
+                            "name": ((str, type(None)), None, None),
+                            "feed_bias": (bool, None, None)}
 SWEEP_SCHEMA = {"param": (str, one_of(*PARAMS), REQUIRED), "values": (list, None, REQUIRED),
                 "title": (str, None, None)}
 FAMILY_SCHEMA = {

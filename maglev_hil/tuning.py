@@ -31,6 +31,7 @@ from typing import Any
 import numpy as np
 
 from maglev_hil.config import ControllerConfig, EstimatorConfig, Gains, PlantConfig, SensorConfig
+from maglev_hil.plant import GapSign
 
 PENALTY = 1.0e3
 
@@ -58,7 +59,7 @@ class Weights:
 class TuneFamily:
     """The rigs a candidate is scored on: {RigFamily field: array} per gap sign, seeds."""
 
-    rigs: dict[str, dict[str, np.ndarray]]  # gap sign -> fields
+    rigs: dict[GapSign, dict[str, np.ndarray]]  # gap sign -> fields
     seeds_per_rig: int
     duration_s: float
     window: tuple[float, float]
@@ -79,7 +80,7 @@ def hard_corners(box: dict[str, float]) -> dict[str, np.ndarray]:
 
 
 def make_family(rigs: int, seed: int, box: dict[str, float], seeds_per_rig: int = 1,
-                duration_s: float = 3.0, signs: tuple[str, ...] = ("paper", "attracting"),
+                duration_s: float = 3.0, signs: tuple[GapSign, ...] = ("paper", "attracting"),
                 corners: bool = True) -> TuneFamily:
     from maglev_hil.study import draw_family
 
@@ -109,7 +110,8 @@ def evaluate(population: np.ndarray, law: str, model: PlantConfig, sensor: Senso
     pop = np.atleast_2d(population)
     c = pop.shape[0]
     alpha = START[law]["alpha"] if alpha is None else alpha
-    per = {"settle": [], "dev": [], "res": [], "energy": [], "stable": []}
+    per: dict[str, list[np.ndarray]] = {"settle": [], "dev": [], "res": [], "energy": [],
+                                        "stable": []}
     for sign, rigs in family.rigs.items():
         n_rigs = next(iter(rigs.values())).size
         reps = n_rigs * family.seeds_per_rig
@@ -137,7 +139,7 @@ def evaluate(population: np.ndarray, law: str, model: PlantConfig, sensor: Senso
     info = []
     for i in range(c):
         stable = arr["stable"][i]
-        m = {"stable": int(stable.sum()), "runs": int(stable.size)}
+        m: dict[str, float] = {"stable": int(stable.sum()), "runs": int(stable.size)}
         if not stable.all():
             costs[i] = PENALTY * (1.0 + float(np.mean(~stable)))
         else:

@@ -6,7 +6,7 @@ import argparse
 import json
 import sys
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from maglev_hil import exitcodes, records
 from maglev_hil.commands._common import (
@@ -27,6 +27,9 @@ from maglev_hil.telemetry import (
 )
 from maglev_hil.telemetry import summary as telemetry_summary
 from maglev_hil.telemetry.scores import sim_metrics
+
+if TYPE_CHECKING:
+    import numpy as np
 
 #: The most samples one simulation may hold (10 series of float64: ~8 GB); beyond this a
 #: --duration / --period-s pair is a typo, not a plan.
@@ -237,7 +240,7 @@ def _serve_until_interrupted(written: Any) -> None:
         stop(written)
 
 
-def to_records(rec) -> object:  # noqa: ANN001 - sim.SimRecord
+def to_records(rec) -> np.ndarray:  # noqa: ANN001 - sim.SimRecord
     """A simulation as rows of the one record schema (a cycle per controller sample)."""
     import numpy as np
 

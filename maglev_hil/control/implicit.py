@@ -25,12 +25,15 @@ from __future__ import annotations
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any, NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 
 from maglev_hil.config import Gains
 from maglev_hil.plant import PlantParams
+
+if TYPE_CHECKING:
+    from maglev_hil.control.ppi import GainArrays
 
 #: Newton steps in (r, v) before the bracketed solver takes over.
 NEWTON_ITERATIONS = 30
@@ -65,7 +68,7 @@ class Kind(NamedTuple):
     minimum: Callable[[Any, Any], Any]
     clip: Callable[[Any, float, float], Any]  # to [lo, hi]
     ulp: Callable[[Any], Any]  # of a non-negative value
-    any: Callable[[Any], bool]  # whether any element is true
+    any: Callable[[Any], bool | np.bool_]  # whether any element is true
     where: Callable[[Any, Any, Any], Any]
 
 
@@ -104,7 +107,7 @@ class ImplicitSolver:
     ~2e-13 relative). `guess` (the previous input) only seeds the start.
     """
 
-    def __init__(self, gains: Gains, period_s: float, plant: PlantParams,
+    def __init__(self, gains: Gains | GainArrays, period_s: float, plant: PlantParams,
                  u_min: float, u_max: float) -> None:
         ea, e1, e2 = gains.exponents
         t = period_s
@@ -127,8 +130,11 @@ class ImplicitSolver:
     def element(self, i: int) -> ImplicitSolver:
         """With per-run gain arrays (`ppi.GainArrays`): the scalar solver of run i."""
         from maglev_hil.config import Gains
+        from maglev_hil.control.ppi import GainArrays
 
         g = self.gains
+        if not isinstance(g, GainArrays):
+            raise TypeError("element() is for a solver of per-run gain arrays")
         gi = Gains(float(g.k1[i]), float(g.k2[i]), float(g.k3[i]), g.alpha)
         return ImplicitSolver(gi, self.period_s, self._plant, self.u_min, self.u_max)
 

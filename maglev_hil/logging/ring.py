@@ -31,7 +31,9 @@ class SharedRing:
         self._shm = shared_memory.SharedMemory(create=True,
                                                size=HEADER_BYTES + capacity * ROW.size)
         self.name = self._shm.name
-        self._buf = self._shm.buf
+        buf = self._shm.buf
+        assert buf is not None, "a new segment is mapped"  # None only once it is closed
+        self._buf: memoryview = buf
         self.header = self._buf[:HEADER_BYTES].cast("q")
         for i in range(len(self.header)):
             self.header[i] = 0

@@ -13,7 +13,7 @@ in the same way.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Protocol
+from typing import Protocol, TextIO
 
 import numpy as np
 
@@ -66,7 +66,7 @@ class CsvSink:
         self.path = Path(path)
         with open(self.path, "w", encoding="utf-8", newline="") as f:
             records.write_csv_header(f)
-        self._f = None
+        self._f: TextIO | None = None
 
     def write(self, block: np.ndarray) -> None:
         if self._f is None:

@@ -383,7 +383,8 @@ class Rig:
         return {
             "state": sm.state.name.lower(),
             "faults": sm.faults,
-            "fault_names": [f.name.lower() for f in Fault if sm.faults & f],
+            # typeshed: Flag.name is str | None (None for a combination); members have names
+            "fault_names": [f.name.lower() for f in Fault if sm.faults & f],  # type: ignore[union-attr]
             "watchdog_ms": sm.watchdog_ms,
             "watchdog_trips": sm.watchdog_trips,
             "watchdog_trip_s": None if sm.trip_ns is None else sm.trip_ns / 1e9,

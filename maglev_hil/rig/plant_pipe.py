@@ -103,7 +103,8 @@ def main(argv: list[str] | None = None) -> int:
     with contextlib.suppress(BrokenPipeError):  # the C rig is gone: the record stays
         serve(plant, sys.stdin.buffer, sys.stdout.buffer)
     if args.log is not None:
-        np.savez(args.log, **{f"rig_{k}": v for k, v in plant.record.arrays().items()})
+        # numpy's stub: mypy matches a **dict against savez's allow_pickle: bool too
+        np.savez(args.log, **{f"rig_{k}": v for k, v in plant.record.arrays().items()})  # type: ignore[arg-type]
     return 0
 
 

@@ -22,6 +22,8 @@ from abc import ABC, abstractmethod
 from collections import Counter
 from typing import Any
 
+from firmware_protocol.can_mapping import CanDecoder
+from firmware_protocol.serial_mapping import StreamDecoder
 from maglev_hil.rig.linkfaults import LinkFaults
 from maglev_hil.rig.slcan import CanFrame, SlcanChannel
 from maglev_hil.transport.codec import (
@@ -44,6 +46,7 @@ class RigPort(ABC):
 
     name = "port"
     path: str | None = None  # what the host opens (a pty's path), where that applies
+    _decoder: StreamDecoder | CanDecoder  # set by each port; `set_session` tells it the session
 
     def __init__(self, faults: LinkFaults | None = None) -> None:
         self.faults = faults if faults is not None else LinkFaults()
@@ -132,9 +135,10 @@ class SerialPort(RigPort):
     def __init__(self, url: str | None = None, baud: int = 921_600,
                  faults: LinkFaults | None = None) -> None:
         super().__init__(faults)
-        self._decoder = SerialFraming.decoder()
+        self._decoder: StreamDecoder = SerialFraming.decoder()
         self.errors = self._decoder.errors
         self._port: Any = None
+        self._fd: int | None = None
         self._slave: int | None = None
         if url is None:
             self._fd, self._slave, self.path = open_pty()
@@ -200,7 +204,7 @@ class SlcanPort(RigPort):
     def __init__(self, node: int = 1, hosts: int = 1, faults: LinkFaults | None = None) -> None:
         super().__init__(faults)
         self.framing = CanFraming(node)
-        self._decoder = self.framing.decoder()
+        self._decoder: CanDecoder = self.framing.decoder()
         self.errors = self._decoder.errors
         self._rig_ids = frozenset(self.framing.ids(RIG_RECEIVES))
         self._ptys = [open_pty() for _ in range(hosts)]
@@ -280,7 +284,7 @@ class CanBusPort(RigPort):
 
         self._can = can
         self.framing = CanFraming(node)
-        self._decoder = self.framing.decoder()
+        self._decoder: CanDecoder = self.framing.decoder()
         self.errors = self._decoder.errors
         try:
             cfg = dict(load_config(config={k: v for k, v in config.items() if v is not None}))

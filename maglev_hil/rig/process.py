@@ -120,7 +120,7 @@ class RigLoop:
             rem = until - now
             wait = (rem - spin) * 1e-9 if rem > spin else 0.0
             if fds:
-                ready = select.select(fds, (), (), wait)[0]
+                ready = bool(select.select(fds, (), (), wait)[0])
             else:
                 if wait:
                     time.sleep(min(wait, _POLL_NS * 1e-9))

@@ -61,6 +61,7 @@ def score(rec: Recording) -> dict[str, Any]:
     """{"file", "kind", "cycles", "metrics", "timing", "run"} of one recording."""
     pc = plant_of(rec)
     run = rec.run
+    metrics: dict[str, Any] | None  # None: no cycle used a sample (`record_metrics`)
     if rec.kind == "simulate":
         metrics = sim_metrics(rec.rows, pc.params, run.get("mode") == "continuous")
         timing = None
