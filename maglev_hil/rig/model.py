@@ -392,7 +392,8 @@ class Rig:
         return {
             "state": sm.state.name.lower(),
             "faults": sm.faults,
-            "fault_names": [f.name.lower() for f in Fault if sm.faults & f],
+            # typeshed: Flag.name is str | None (None for a combination); members have names
+            "fault_names": [f.name.lower() for f in Fault if sm.faults & f],  # type: ignore[union-attr]
             "watchdog_ms": sm.watchdog_ms,
             "watchdog": "enforce" if sm.watchdog_acts else "observe",
             "watchdog_trips": sm.watchdog_trips,
