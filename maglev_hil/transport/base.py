@@ -143,7 +143,7 @@ def rig_summary(**fields: Any) -> dict[str, Any]:
                         else f"unknown ({state})")
     faults = out["faults"]
     if faults is not None:
-        out["fault_names"] = [f.name.lower() for f in Fault if faults & f]
+        out["fault_names"] = [n.lower() for f in Fault if faults & f and (n := f.name)]
     return out
 
 
