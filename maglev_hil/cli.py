@@ -1,8 +1,8 @@
 """Command-line entry: picks the command and parses its arguments; the work is in commands/.
 
     maglev-hil --transport NAME [options]   the main job: the 1 ms loop against a rig
-    maglev-hil simulate [options]           an offline simulation of the paper's maths
-    maglev-hil reproduce --out DIR          the paper's figures and tables
+    maglev-hil COMMAND [options]            simulate, reproduce, study, tune, metrics,
+                                            report, rig (`maglev-hil --help` lists them)
 
 Every error a user can cause ends in one line on stderr and a documented exit status
 (maglev_hil.exitcodes); never a traceback.
@@ -14,21 +14,30 @@ import importlib
 import os
 import sys
 from collections.abc import Sequence
+from types import ModuleType
 
 from maglev_hil import exitcodes
-from maglev_hil.commands import COMMANDS
+from maglev_hil.commands import COMMANDS, commands_help
 from maglev_hil.commands._common import PROG, Parser, fail
 from maglev_hil.config import ConfigError
+
+
+def build_parser(name: str) -> tuple[ModuleType, Parser]:
+    """The command's module and its parser, complete: what `main` parses with (and what the
+    tests walk)."""
+    module = importlib.import_module(COMMANDS[name])
+    parser = Parser(prog=PROG if name == "run" else f"{PROG} {name}",
+                    description=module.DESCRIPTION, exit_statuses=module.EXIT_STATUSES,
+                    more_help=commands_help if name == "run" else None)
+    module.add_arguments(parser)
+    return module, parser
 
 
 def main(argv: Sequence[str] | None = None) -> int:
     argv = list(sys.argv[1:] if argv is None else argv)
     name = argv[0] if argv and argv[0] in COMMANDS and argv[0] != "run" else "run"
     rest = argv[1:] if name != "run" else argv
-    module = importlib.import_module(COMMANDS[name])
-    parser = Parser(prog=PROG if name == "run" else f"{PROG} {name}",
-                    description=module.DESCRIPTION)
-    module.add_arguments(parser)
+    module, parser = build_parser(name)
     try:
         return module.main(parser.parse_args(rest))
     except ConfigError as exc:

@@ -5,26 +5,19 @@ from __future__ import annotations
 import argparse
 import re
 import sys
+import textwrap
+from collections.abc import Callable, Iterable
 from pathlib import Path
+from typing import Any
 
 from maglev_hil import __version__, exitcodes
 from maglev_hil.argtypes import bounded_int, finite_float, non_negative_float, positive_float
 from maglev_hil.config import CONFIG_DIR, DEFAULT_CONTROLLER, DEFAULT_PLANT
 
-__all__ = ["EXIT_HELP", "PROG", "Parser", "add_config_arguments", "bounded_int", "fail",
+__all__ = ["PROG", "Parser", "add_config_arguments", "bounded_int", "fail",
            "finite_float", "non_negative_float", "positive_float"]
 
 PROG = "maglev-hil"
-EXIT_HELP = """exit status:
-  0  the run completed (or was stopped by the user: coils commanded safe, logs closed)
-  1  simulate: the state left its envelope (diverged; the main job reports that as a
-     safety fault, 3)
-  2  bad input: a config, an option or a file
-  3  a safety fault stopped the run (the rig's own faults included)
-  4  the transport could not be opened or failed (the safe command was sent first)
-  5  the run ended but its record is incomplete (a log file could not be written, or the
-     logging process died); the summary says how many rows are missing
-"""
 
 #: argparse reads "-5e-3,0" as an option unless the parser's "negative number" pattern
 #: admits it; this one admits numbers with exponents and comma-separated pairs.
@@ -35,12 +28,26 @@ class Parser(argparse.ArgumentParser):
     """argparse, but a usage error is one line (after the usage) and exit status 2, and
     negative numbers (-5e-3,0) are values, not options."""
 
-    def __init__(self, *args, **kwargs) -> None:  # noqa: ANN002, ANN003
-        kwargs.setdefault("epilog", EXIT_HELP)
+    def __init__(self, *args: Any, exit_statuses: Iterable[int] = tuple(exitcodes.MEANINGS),
+                 more_help: Callable[[], str] | None = None, **kwargs: Any) -> None:
+        """exit_statuses: what the command can return (the epilog lists those); more_help:
+        text put before them, made only when the help is shown (it may import a lot)."""
+        kwargs.setdefault("epilog", exitcodes.help_text(exit_statuses))
+        # the epilog's tables are laid out by hand, so argparse must not re-wrap them; the
+        # description, one long string, is wrapped here instead
         kwargs.setdefault("formatter_class", argparse.RawDescriptionHelpFormatter)
+        if kwargs.get("description"):
+            kwargs["description"] = textwrap.fill(kwargs["description"], exitcodes.HELP_WIDTH)
         super().__init__(*args, **kwargs)
+        self._more_help = more_help
         self._negative_number_matcher = _NEGATIVE_VALUE
         self.add_argument("--version", action="version", version=f"{PROG} {__version__}")
+
+    def format_help(self) -> str:
+        if self._more_help is not None:
+            self.epilog = f"{self._more_help()}\n{self.epilog or ''}"
+            self._more_help = None
+        return super().format_help()
 
     def error(self, message: str) -> None:  # type: ignore[override]
         self.print_usage(sys.stderr)

@@ -14,10 +14,12 @@ from maglev_hil import exitcodes, records
 from maglev_hil.commands._common import fail
 from maglev_hil.metrics import aggregate
 
-DESCRIPTION = ("Read recordings (--record FILE.rrd of the main job or simulate) and print the "
+DESCRIPTION = ("Score recordings: the paper's metrics and the loop's timing. Reads "
+               "recordings (--record FILE.rrd of the main job or simulate) and prints the "
                "paper's metrics and the loop's timing statistics, computed by the same code "
                "as the run's own summary. Several files: each, then the mean and spread over "
                "them (Table III). --csv exports every file's record rows.")
+EXIT_STATUSES = (exitcodes.OK, exitcodes.BAD_INPUT)
 
 #: (metric, label, unit) in the order the run's summary prints them.
 LINES = (("settling_time_s", "settling time", "s"), ("overshoot_m", "overshoot", "m"),

@@ -10,10 +10,12 @@ from maglev_hil import exitcodes
 from maglev_hil.commands._common import fail
 from maglev_hil.commands.metrics import load_scores
 
-DESCRIPTION = ("Write PNG figures in the style of the paper's (position, input with a zoom "
+DESCRIPTION = ("Write figures and a Markdown report of recordings. PNG figures in the "
+               "style of the paper's (position, input with a zoom "
                "past the initial spike, the converged part, the loop's timing histogram) and "
                "report.md (metrics per recording, their mean and spread, timing, how each "
-               "recording was made) for one or more recordings. Needs matplotlib.")
+               "recording was made) for one or more recordings.")
+EXIT_STATUSES = (exitcodes.OK, exitcodes.BAD_INPUT)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

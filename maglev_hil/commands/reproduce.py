@@ -5,10 +5,13 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from maglev_hil import exitcodes
 from maglev_hil.commands._common import bounded_int
 
-DESCRIPTION = ("Regenerate the paper's Figs. 3-8, 12, 13 as PNG files and a Markdown table "
-               "of our metrics beside Tables II and III.")
+DESCRIPTION = ("Regenerate the paper's figures and our metrics beside its tables. Writes "
+               "Figs. 3-8, 12 and 13 as PNG files and a Markdown table of our metrics beside "
+               "Tables II and III.")
+EXIT_STATUSES = (exitcodes.OK, exitcodes.BAD_INPUT)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

@@ -38,9 +38,11 @@ from maglev_hil.rig.process import DEFAULT_SPIN_NS, RigLoop
 from maglev_hil.transport.codec import PROTOCOL_MAJOR, PROTOCOL_MINOR, RigCodec
 from maglev_hil.transport.virtual import watchdog_ms_for
 
-DESCRIPTION = ("Run a rig process: the rig model behind a serial port, a pty, an emulated "
-               "slcan adapter or a CAN bus, on its own 1 kHz clock, for a host to drive "
+DESCRIPTION = ("Run an emulated rig for a host to drive. The rig model behind a serial "
+               "port, a pty, an emulated slcan adapter or a CAN bus, on its own 1 kHz clock "
                "(docs/rig.md).")
+#: 4: the port could not be opened (or the C rig failed).
+EXIT_STATUSES = (exitcodes.OK, exitcodes.BAD_INPUT, exitcodes.TRANSPORT_ERROR)
 
 _probability = finite_float(lambda v: 0.0 <= v <= 1.0, "must be a probability in [0, 1]")
 

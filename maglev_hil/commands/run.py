@@ -48,9 +48,11 @@ from maglev_hil.transport import (
     transport_class,
 )
 
-DESCRIPTION = ("Run the 1 ms control loop against a rig (the main job). Other commands: "
-               "'maglev-hil simulate --help' (offline simulation), 'maglev-hil reproduce "
-               "--help' (the paper's figures).")
+DESCRIPTION = ("Run the 1 ms control loop against a rig (the main job). The other commands "
+               "are listed below; each has its own --help.")
+#: What `main` can return: report.status gives 0, 3, 4 or 5; a bad input is 2.
+EXIT_STATUSES = (exitcodes.OK, exitcodes.BAD_INPUT, exitcodes.SAFETY_FAULT,
+                 exitcodes.TRANSPORT_ERROR, exitcodes.LOG_INCOMPLETE)
 
 #: At most this many slots per run: the timing record is preallocated per slot (36 bytes each,
 #: locked in memory under --rt), so 1e7 slots (2.8 h at 1 kHz) cost 360 MB.

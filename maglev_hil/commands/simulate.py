@@ -36,6 +36,9 @@ DESCRIPTION = ("Simulate the closed loop offline. 'continuous' integrates the pa
                "continuous-time loop (consistent implicit scheme at a fine step, ideal sensor); "
                "'sampled' runs the controller at period T with zero-order hold, sensor noise "
                "and the velocity estimator, as on the rig.")
+#: 1: the state left the envelope; 5: --record could not be written.
+EXIT_STATUSES = (exitcodes.OK, exitcodes.DIVERGED, exitcodes.BAD_INPUT,
+                 exitcodes.LOG_INCOMPLETE)
 
 def _x0(text: str) -> tuple[float, float]:
     import math

@@ -10,12 +10,15 @@ from pathlib import Path
 from maglev_hil import exitcodes
 from maglev_hil.commands._common import bounded_int, fail, positive_float
 
-DESCRIPTION = ("Seeded sweeps of sampled-data runs over rig mismatch (each parameter, coil lag, "
+DESCRIPTION = ("Run a control study: seeded sweeps of simulations, on Dask. Sweeps "
+               "sampled-data runs over rig mismatch (each parameter, coil lag, "
                "a constant force), sensor noise, period, delay and quantisation, estimator, "
                "discretization, controller and gains, gap sign, and a random family of "
                "mismatched rigs; Table III-style Markdown and PNG plots. Runs on Dask: an "
                "in-process cluster by default, --workers N local processes (127.0.0.1 only), "
                "or any scheduler with --scheduler. The numbers do not depend on the workers.")
+#: 4: the --scheduler could not be reached.
+EXIT_STATUSES = (exitcodes.OK, exitcodes.BAD_INPUT, exitcodes.TRANSPORT_ERROR)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

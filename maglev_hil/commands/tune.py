@@ -12,12 +12,15 @@ from maglev_hil import exitcodes
 from maglev_hil.commands._common import bounded_int, fail, non_negative_float, positive_float
 from maglev_hil.config import DEFAULT_PLANT
 
-DESCRIPTION = ("Search the gains k1, k2, k3 and the Kalman filter's accel_std and bias_std "
+DESCRIPTION = ("Tune a controller for rigs that differ from the model. Searches the gains "
+               "k1, k2, k3 and the Kalman filter's accel_std and bias_std "
                "with CMA-ES (pycma) for a weighted cost (worst settling, deviation, |mean "
                "residual|, energy) over a seeded family of rigs that differ from --plant "
                "(the issue's box: m +-10 %, a +-20 %, mu +-30 %, gap +-5 %, coil lag 0-1 ms, "
                "force +-1 % of m*g0, both gap signs), subject to stability on every member; "
-               "write a controller config that records how it was tuned.")
+               "writes a controller config that records how it was tuned.")
+#: 1: even the best candidate was unstable on some rig of the family (the config is written).
+EXIT_STATUSES = (exitcodes.OK, exitcodes.DIVERGED, exitcodes.BAD_INPUT)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -25,22 +28,27 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="the controller's model (default: the packaged plant/paper.yaml)")
     p.add_argument("--controller-type", choices=("ft_ppi", "ppi"), required=True,
                    help="ft_ppi: (7), alpha = 3/4; ppi: (2)")
-    p.add_argument("--period-s", type=positive_float, default=1e-3, metavar="T")
+    p.add_argument("--period-s", type=positive_float, default=1e-3, metavar="T",
+                   help="the controller period the gains are tuned for, written into the "
+                        "config (default: 1e-3)")
     p.add_argument("--noise-std", type=non_negative_float, default=4.32e-6, metavar="M",
                    help="sensor noise std [m] (default: 4.32e-6)")
     p.add_argument("--quantization", type=non_negative_float, default=1e-6, metavar="M",
                    help="sensor quantisation [m] (default: 1e-6)")
     p.add_argument("--delay", type=bounded_int(0, 1), default=1, metavar="N",
                    help="sensor delay in samples, known to the model (default: 1)")
-    p.add_argument("--out", type=Path, required=True, metavar="FILE.yaml")
+    p.add_argument("--out", type=Path, required=True, metavar="FILE.yaml",
+                   help="the controller config to write (required); run it with --controller")
     p.add_argument("--name", default=None, help="the config's name (default: from --out)")
     p.add_argument("--evaluations", type=bounded_int(1, 100_000), default=300, metavar="N",
                    help="candidate evaluations (default: 300)")
-    p.add_argument("--popsize", type=bounded_int(2, 200), default=10, metavar="N")
+    p.add_argument("--popsize", type=bounded_int(2, 200), default=10, metavar="N",
+                   help="CMA-ES population: candidates per generation (default: 10)")
     p.add_argument("--rigs", type=bounded_int(1, 1000), default=12, metavar="N",
                    help="random rigs per gap sign, plus the box's 4 hardest corners "
                         "(default: 12)")
-    p.add_argument("--seeds-per-rig", type=bounded_int(1, 100), default=1, metavar="N")
+    p.add_argument("--seeds-per-rig", type=bounded_int(1, 100), default=1, metavar="N",
+                   help="sensor-noise seeds per rig of the family (default: 1)")
     p.add_argument("--duration", type=positive_float, default=3.0, metavar="S",
                    help="run length of the search's runs; residuals over its second half "
                         "(default: 3)")
