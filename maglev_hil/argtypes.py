@@ -6,6 +6,9 @@ from __future__ import annotations
 import argparse
 import math
 from collections.abc import Callable
+from pathlib import Path
+
+from maglev_hil.config import ConfigError, packaged_names, resolve_config
 
 
 def finite_float(ok: Callable[[float], bool], requirement: str) -> Callable[[str], float]:
@@ -41,3 +44,24 @@ def bounded_int(lo: int, hi: int | None = None) -> Callable[[str], int]:
         return v
 
     return parse
+
+
+def config_file(*kinds: str) -> Callable[[str], Path]:
+    """An argparse type: a config file by path, or by the name of a packaged config of
+    `kinds` (`config.resolve_config`); an unknown name is a usage error listing the names."""
+
+    def parse(text: str) -> Path:
+        try:
+            return resolve_config(text, *kinds)
+        except ConfigError as exc:
+            raise argparse.ArgumentTypeError(str(exc)) from None
+
+    return parse
+
+
+def config_help(what: str, *kinds: str, default: Path | None = None) -> str:
+    """The help text of a config option: what it is, its default (a packaged config), and
+    the packaged names it takes (listed from the package, so the help cannot go stale)."""
+    names = ", ".join(n for kind in kinds for n in packaged_names(kind))
+    return (f"{what}{f' (default: {default.stem})' if default else ''}; a YAML file, or the "
+            f"name of a packaged one: {names}")

@@ -32,12 +32,42 @@ from yaml.nodes import MappingNode, Node, ScalarNode
 
 from maglev_hil.plant import PlantParams
 
-#: The packaged configs (the repository's top-level configs/ is a link to this folder).
+#: The packaged configs (the repository's top-level configs/ is a link to this folder), one
+#: folder per kind: plant, controllers, safety, rigs, studies.
 CONFIG_DIR = Path(__file__).resolve().parent / "configs"
+_SUFFIXES = (".yaml", ".yml")
+_KIND_NAMES = {"controllers": "controller", "rigs": "rig", "studies": "study"}  # singulars
 
 
 class ConfigError(ValueError):
     """A bad config: the message is one line naming the file and the key."""
+
+
+def packaged_names(kind: str) -> list[str]:
+    """The names of the packaged configs of one kind (the files of CONFIG_DIR/kind)."""
+    return sorted(p.stem for p in (CONFIG_DIR / kind).glob("*.yaml"))
+
+
+def resolve_config(value: str | Path, *kinds: str) -> Path:
+    """The file a config option names, so that the packaged configs work from any directory.
+
+    A value that is an existing file, or looks like a path (a directory separator, or a .yaml
+    / .yml suffix), is that path (a missing one is the loader's one-line error, naming it).
+    A bare name is the packaged config of that name, looked for in `kinds` (folders of
+    CONFIG_DIR) in order; an unknown name is a ConfigError listing the packaged names.
+    """
+    text = str(value)
+    path = Path(value)
+    if path.is_file() or "/" in text or os.sep in text or path.suffix in _SUFFIXES:
+        return path
+    for kind in kinds:
+        packaged = CONFIG_DIR / kind / f"{text}.yaml"
+        if packaged.is_file():
+            return packaged
+    names = ", ".join(n for kind in kinds for n in packaged_names(kind))
+    what = " or ".join(_KIND_NAMES.get(kind, kind) for kind in kinds)
+    raise ConfigError(f"{quote(text)}: no such file, and no packaged {what} config of that "
+                      f"name (packaged: {names}; or give a path)")
 
 
 # -- reading: bounded in size, time and memory ---------------------------------------------------

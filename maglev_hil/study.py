@@ -32,7 +32,6 @@ from typing import Any
 import numpy as np
 
 from maglev_hil.config import (
-    CONFIG_DIR,
     REQUIRED,
     ConfigError,
     ControllerConfig,
@@ -45,6 +44,7 @@ from maglev_hil.config import (
     one_of,
     positive,
     read_yaml,
+    resolve_config,
 )
 
 #: The issue's must-show family: relative half-widths of the uniform box (coil lag: [0, max]).
@@ -214,12 +214,14 @@ def run_task(task: Task) -> dict[str, Any]:
 
 # -- loading a study file ------------------------------------------------------------------------
 def _resolve_config(name: str, kind: str, base: Path) -> Path:
-    """A config by path (relative to the study file) or by packaged name."""
-    for cand in (base / name, Path(name), CONFIG_DIR / kind / f"{name}.yaml"):
-        if cand.is_file():
-            return cand
-    raise ConfigError(f"{base}: {kind}: no config {name!r} (a path, or a packaged name such "
-                      f"as paper / ft_ppi_experiment)")
+    """A config by path (relative to the study file first) or by packaged name, as the
+    command line takes them (`config.resolve_config`)."""
+    if (base / name).is_file():
+        return base / name
+    try:
+        return resolve_config(name, kind)
+    except ConfigError as exc:
+        raise ConfigError(f"{base}: {kind}: {exc}") from None
 
 
 def _value(param: str, v: Any, where: str) -> Any:

@@ -12,7 +12,6 @@ import pytest
 from maglev_hil import exitcodes
 from maglev_hil.cli import build_parser
 from maglev_hil.commands import COMMANDS, MAIN_JOB, first_sentence
-from maglev_hil.config import CONFIG_DIR
 
 #: What each command's `main` can return, as read from its code (the help must list these).
 EXPECTED = {
@@ -80,9 +79,8 @@ def test_the_help_the_user_sees_is_the_parsers():
     (["--transport", "virtual", "--free-run", "--duration", "1", "--inject", "stuck@200"],
      exitcodes.SAFETY_FAULT),
     (["--transport", "serial", "--port", "/dev/nonexistent"], exitcodes.TRANSPORT_ERROR),
-    (["simulate", "--controller", str(CONFIG_DIR / "controllers" / "ppi.yaml"),
-      "--feedback", "true", "--discretization", "explicit", "--duration", "0.1"],
-     exitcodes.DIVERGED),
+    (["simulate", "--controller", "ppi", "--feedback", "true", "--discretization", "explicit",
+      "--duration", "0.1"], exitcodes.DIVERGED),
     (["rig", "--port", "/dev/nonexistent"], exitcodes.TRANSPORT_ERROR),
     (["metrics", "/nonexistent.rrd"], exitcodes.BAD_INPUT),
 ], ids=["run-fault", "run-transport", "simulate-diverged", "rig-port", "metrics-file"])

@@ -7,15 +7,21 @@ import re
 import sys
 import textwrap
 from collections.abc import Callable, Iterable
-from pathlib import Path
 from typing import Any
 
 from maglev_hil import __version__, exitcodes
-from maglev_hil.argtypes import bounded_int, finite_float, non_negative_float, positive_float
-from maglev_hil.config import CONFIG_DIR, DEFAULT_CONTROLLER, DEFAULT_PLANT
+from maglev_hil.argtypes import (
+    bounded_int,
+    config_file,
+    config_help,
+    finite_float,
+    non_negative_float,
+    positive_float,
+)
+from maglev_hil.config import DEFAULT_CONTROLLER, DEFAULT_PLANT
 
-__all__ = ["PROG", "Parser", "add_config_arguments", "bounded_int", "fail",
-           "finite_float", "non_negative_float", "positive_float"]
+__all__ = ["PROG", "Parser", "add_config_arguments", "bounded_int", "config_file",
+           "config_help", "fail", "finite_float", "non_negative_float", "positive_float"]
 
 PROG = "maglev-hil"
 
@@ -63,9 +69,9 @@ def fail(message: str, status: int = exitcodes.BAD_INPUT) -> int:
 
 def add_config_arguments(p: argparse.ArgumentParser) -> None:
     """--plant and --controller, with the packaged defaults."""
-    p.add_argument("--plant", type=Path, default=DEFAULT_PLANT, metavar="FILE",
-                   help="plant config YAML (default: the packaged "
-                        f"{DEFAULT_PLANT.relative_to(CONFIG_DIR.parent)})")
-    p.add_argument("--controller", type=Path, default=DEFAULT_CONTROLLER, metavar="FILE",
-                   help="controller config YAML (default: the packaged "
-                        f"{DEFAULT_CONTROLLER.relative_to(CONFIG_DIR.parent)})")
+    p.add_argument("--plant", type=config_file("plant"), default=DEFAULT_PLANT,
+                   metavar="CONFIG", help=config_help("the plant config", "plant",
+                                                      default=DEFAULT_PLANT))
+    p.add_argument("--controller", type=config_file("controllers"), default=DEFAULT_CONTROLLER,
+                   metavar="CONFIG", help=config_help("the controller config", "controllers",
+                                                      default=DEFAULT_CONTROLLER))

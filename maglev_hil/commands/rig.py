@@ -27,7 +27,13 @@ from typing import Any
 import numpy as np
 
 from maglev_hil import exitcodes
-from maglev_hil.argtypes import bounded_int, finite_float, non_negative_float
+from maglev_hil.argtypes import (
+    bounded_int,
+    config_file,
+    config_help,
+    finite_float,
+    non_negative_float,
+)
 from maglev_hil.commands._common import fail
 from maglev_hil.config import DEFAULT_PLANT, ConfigError, load_plant
 from maglev_hil.rig import Rig, parse_injections, rig_side
@@ -65,8 +71,9 @@ def _silent(text: str) -> tuple[float, int]:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--plant", type=Path, default=DEFAULT_PLANT, metavar="FILE",
-                   help="plant config YAML (default: the packaged configs/plant/paper.yaml)")
+    p.add_argument("--plant", type=config_file("plant"), default=DEFAULT_PLANT,
+                   metavar="CONFIG", help=config_help("the plant config", "plant",
+                                                      default=DEFAULT_PLANT))
     g = p.add_argument_group("link (one of)")
     g.add_argument("--pty", action="store_true",
                    help="serial mapping on a new pty pair; prints the host's end on stdout")

@@ -25,7 +25,13 @@ from typing import Any
 
 from maglev_hil import exitcodes
 from maglev_hil.commands import summary as report
-from maglev_hil.commands._common import add_config_arguments, fail, finite_float
+from maglev_hil.commands._common import (
+    add_config_arguments,
+    config_file,
+    config_help,
+    fail,
+    finite_float,
+)
 from maglev_hil.config import ConfigError, load_controller, load_plant
 from maglev_hil.control import build_controller, build_estimator
 from maglev_hil.logging import ProgressSpec, Recorder, Sink, sink_for_path
@@ -65,8 +71,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     g = parser.add_argument_group("closed-loop run")
     g.add_argument("--transport", metavar="NAME", required=True, choices=sorted(BACKENDS),
                    help=f"the rig link: {', '.join(sorted(BACKENDS))} (required)")
-    g.add_argument("--safety", metavar="FILE", type=Path, default=DEFAULT_SAFETY,
-                   help="safety limits YAML (default: the packaged configs/safety/default.yaml)")
+    g.add_argument("--safety", metavar="CONFIG", type=config_file("safety"),
+                   default=DEFAULT_SAFETY,
+                   help=config_help("the safety limits", "safety", default=DEFAULT_SAFETY))
     g.add_argument("--duration", metavar="S", default=10.0,
                    type=finite_float(lambda v: v > 0.0, "must be > 0"),
                    help="run length in seconds (default: 10)")

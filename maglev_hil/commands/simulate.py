@@ -13,6 +13,8 @@ from maglev_hil.commands._common import (
     PROG,
     add_config_arguments,
     bounded_int,
+    config_file,
+    config_help,
     fail,
     non_negative_float,
     positive_float,
@@ -54,10 +56,12 @@ def _x0(text: str) -> tuple[float, float]:
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     add_config_arguments(p)
-    p.add_argument("--rig-plant", type=Path, default=None, metavar="FILE",
-                   help="the plant the disc obeys, if not --plant (which stays the controller's "
-                        "and estimator's model): a plant config plus optional 'coil: {tau_s}' "
-                        "and 'disturbance: {force_n}'; its sensor section is the rig's")
+    p.add_argument("--rig-plant", type=config_file("rigs", "plant"), default=None,
+                   metavar="CONFIG",
+                   help=config_help("the plant the disc obeys, if not --plant (which stays the "
+                                    "controller's and estimator's model): a plant config plus "
+                                    "optional 'coil: {tau_s}' and 'disturbance: {force_n}'; "
+                                    "its sensor section is the rig's", "rigs", "plant"))
     # None: not given (the defaults below, or a recording's with --from)
     p.set_defaults(plant=None, controller=None)
     p.add_argument("--from", dest="from_file", type=Path, default=None, metavar="FILE.rrd",

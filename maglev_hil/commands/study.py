@@ -8,7 +8,13 @@ import time
 from pathlib import Path
 
 from maglev_hil import exitcodes
-from maglev_hil.commands._common import bounded_int, fail, positive_float
+from maglev_hil.commands._common import (
+    bounded_int,
+    config_file,
+    config_help,
+    fail,
+    positive_float,
+)
 
 DESCRIPTION = ("Run a control study: seeded sweeps of simulations, on Dask. Sweeps "
                "sampled-data runs over rig mismatch (each parameter, coil lag, "
@@ -22,9 +28,9 @@ EXIT_STATUSES = (exitcodes.OK, exitcodes.BAD_INPUT, exitcodes.TRANSPORT_ERROR)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("config", type=Path, metavar="CONFIG.yaml",
-                   help="the study file (docs/control-study.md describes its keys; examples "
-                        "in configs/studies/)")
+    p.add_argument("config", type=config_file("studies"), metavar="STUDY",
+                   help=config_help("the study file (docs/control-study.md describes its "
+                                    "keys)", "studies"))
     p.add_argument("--out", type=Path, required=True, metavar="DIR",
                    help="write study.md, study.json and the plots here")
     p.add_argument("--scheduler", metavar="ADDRESS", default=None,

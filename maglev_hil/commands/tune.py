@@ -9,7 +9,14 @@ import time
 from pathlib import Path
 
 from maglev_hil import exitcodes
-from maglev_hil.commands._common import bounded_int, fail, non_negative_float, positive_float
+from maglev_hil.commands._common import (
+    bounded_int,
+    config_file,
+    config_help,
+    fail,
+    non_negative_float,
+    positive_float,
+)
 from maglev_hil.config import DEFAULT_PLANT
 
 DESCRIPTION = ("Tune a controller for rigs that differ from the model. Searches the gains "
@@ -24,8 +31,9 @@ EXIT_STATUSES = (exitcodes.OK, exitcodes.DIVERGED, exitcodes.BAD_INPUT)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--plant", type=Path, default=DEFAULT_PLANT, metavar="FILE",
-                   help="the controller's model (default: the packaged plant/paper.yaml)")
+    p.add_argument("--plant", type=config_file("plant"), default=DEFAULT_PLANT,
+                   metavar="CONFIG", help=config_help("the controller's model", "plant",
+                                                      default=DEFAULT_PLANT))
     p.add_argument("--controller-type", choices=("ft_ppi", "ppi"), required=True,
                    help="ft_ppi: (7), alpha = 3/4; ppi: (2)")
     p.add_argument("--period-s", type=positive_float, default=1e-3, metavar="T",

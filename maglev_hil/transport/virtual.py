@@ -26,12 +26,11 @@ from __future__ import annotations
 
 import math
 import time
-from pathlib import Path
 from typing import Any
 
 from firmware_protocol import PROTOCOL_VERSION_MINOR, WATCHDOG_DEFAULT_MS, Result, RigState
 from firmware_protocol.messages import WATCHDOG_MAX_MS, WATCHDOG_MIN_MS
-from maglev_hil.argtypes import bounded_int, non_negative_float
+from maglev_hil.argtypes import bounded_int, config_file, config_help, non_negative_float
 from maglev_hil.config import PlantConfig, load_rig_plant
 from maglev_hil.plant import DEFAULT_SUBSTEPS
 from maglev_hil.rig import Rig, parse_injections
@@ -105,12 +104,15 @@ class VirtualTransport(Transport):
                                 "the host's read and compute time delay it as on a rig "
                                 "(default: from the sample instant of the frame it answers, "
                                 "the simulator's zero-order hold)")
-        group.add_argument("--rig-plant", metavar="FILE", type=Path, default=None,
-                           help="the plant the disc obeys: a plant config plus optional "
-                                "'coil: {tau_s}' (lag of the effective input) and "
-                                "'disturbance: {force_n}' (a constant force along +x1); its "
-                                "sensor section is the rig's (default: --plant itself, which "
-                                "stays the controller's and estimator's model)")
+        group.add_argument("--rig-plant", metavar="CONFIG", type=config_file("rigs", "plant"),
+                           default=None,
+                           help=config_help("the plant the disc obeys: a plant config plus "
+                                            "optional 'coil: {tau_s}' (lag of the effective "
+                                            "input) and 'disturbance: {force_n}' (a constant "
+                                            "force along +x1); its sensor section is the "
+                                            "rig's (default: --plant itself, which stays the "
+                                            "controller's and estimator's model)",
+                                            "rigs", "plant"))
 
     @classmethod
     def from_args(cls, args: Any, period_s: float, plant: Any,
