@@ -20,6 +20,7 @@ from maglev_hil import exitcodes
 from maglev_hil.commands import COMMANDS, commands_help
 from maglev_hil.commands._common import PROG, Parser, fail
 from maglev_hil.config import ConfigError
+from maglev_hil.deps import DependencyError
 
 
 def build_parser(name: str) -> tuple[ModuleType, Parser]:
@@ -40,7 +41,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     module, parser = build_parser(name)
     try:
         return module.main(parser.parse_args(rest))
-    except ConfigError as exc:
+    except (ConfigError, DependencyError) as exc:
         return fail(str(exc))
     except KeyboardInterrupt:
         print(f"{PROG}: interrupted", file=sys.stderr)

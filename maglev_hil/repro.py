@@ -123,15 +123,9 @@ def reproduce(out_dir: str | Path, runs: int = 10) -> int:
 
 
 def _reproduce(out_dir: str | Path, runs: int) -> int:
-    try:
-        import matplotlib
+    from maglev_hil.deps import pyplot
 
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError:
-        print("maglev-hil: error: reproduce needs matplotlib: pip install -e '.[test]'",
-              file=sys.stderr)
-        return exitcodes.BAD_INPUT
+    plt = pyplot()  # DependencyError: one line, before any work
     out = Path(out_dir)
     try:  # fail now, not after the runs: make the directory and prove it takes a file
         out.mkdir(parents=True, exist_ok=True)

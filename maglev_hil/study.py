@@ -496,13 +496,9 @@ def markdown(summary: Mapping[str, Any]) -> str:
 
 def plots(summary: Mapping[str, Any], study: Study, out: Path) -> list[Path]:
     """One PNG per sweep: settling, |mean residual| and deviation against the swept value."""
-    try:
-        import matplotlib
-    except ImportError as exc:  # the tables are written; the plots need matplotlib
-        raise RuntimeError("the plots need matplotlib: pip install matplotlib (or "
-                           "pip install -e '.[test]')") from exc
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from maglev_hil.deps import pyplot
+
+    plt = pyplot()
 
     written = []
     rows = summary["rows"]

@@ -9,6 +9,7 @@ from pathlib import Path
 from maglev_hil import exitcodes
 from maglev_hil.commands._common import fail
 from maglev_hil.commands.metrics import load_scores
+from maglev_hil.deps import pyplot
 
 DESCRIPTION = ("Write figures and a Markdown report of recordings. PNG figures in the "
                "style of the paper's (position, input with a zoom "
@@ -25,13 +26,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def main(args: argparse.Namespace) -> int:
-    try:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError:
-        return fail("report needs matplotlib: pip install matplotlib")
+    plt = pyplot()  # DependencyError: one line, before any work
     scores = load_scores(args.files)
     if isinstance(scores, str):
         return fail(scores)

@@ -15,6 +15,7 @@ from maglev_hil.commands._common import (
     fail,
     positive_float,
 )
+from maglev_hil.deps import pyplot, require
 
 DESCRIPTION = ("Run a control study: seeded sweeps of simulations, on Dask. Sweeps "
                "sampled-data runs over rig mismatch (each parameter, coil lag, "
@@ -58,11 +59,9 @@ def main(args: argparse.Namespace) -> int:
         args.out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         return fail(f"--out {args.out}: {exc.strerror}")
+    require("dask.distributed", "dask[distributed]>=2024.1")  # before any work: one line
     if not args.no_plots:
-        try:
-            import matplotlib  # noqa: F401
-        except ImportError:
-            return fail("the plots need matplotlib: pip install matplotlib (or use --no-plots)")
+        pyplot()
     t0 = time.perf_counter()
     try:
         results = st.run_tasks(s.tasks, args.scheduler, args.workers, args.progress)

@@ -18,6 +18,7 @@ from maglev_hil.commands._common import (
     positive_float,
 )
 from maglev_hil.config import DEFAULT_PLANT
+from maglev_hil.deps import require
 
 DESCRIPTION = ("Tune a controller for rigs that differ from the model. Searches the gains "
                "k1, k2, k3 and the Kalman filter's accel_std and bias_std "
@@ -72,10 +73,7 @@ def main(args: argparse.Namespace) -> int:
     from maglev_hil.config import SensorConfig, load_plant
     from maglev_hil.study import MUST_SHOW_BOX
 
-    try:
-        import cma  # noqa: F401
-    except ImportError:
-        return fail("tune needs pycma: pip install cma")
+    require("cma", "cma>=3.3")  # DependencyError: one line, before any work
     if args.out.suffix not in (".yaml", ".yml"):
         return fail(f"--out {args.out}: expected a .yaml file")
     try:
