@@ -495,4 +495,5 @@ def test_report_without_matplotlib_says_how_to_install_it(tmp_path: Path, free_r
              "sys.exit(cli.main(sys.argv[1:]))\n")
     p = subprocess.run([sys.executable, "-c", probe, "report", str(free_run_60s[1]), "--out",
                         str(tmp_path / "r")], capture_output=True, text=True, timeout=60)
-    assert "pip install matplotlib" in one_line_error(p)
+    line = one_line_error(p)
+    assert "matplotlib cannot be imported" in line and "pip install 'matplotlib" in line
