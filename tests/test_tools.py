@@ -98,3 +98,36 @@ def test_fuzz_protocol_small_runs_pass(inputs):
     proc = _tool("fuzz_protocol.py", "--inputs", inputs, "--no-c")
     assert proc.returncode == 0 and "all invariants held" in proc.stdout, proc.stderr
     assert f"inputs: {inputs}\n" in proc.stdout  # as many as asked, not one more
+
+
+# -- help texts -------------------------------------------------------------------------------
+ARGPARSE_TOOLS = sorted(p.name for p in TOOLS.glob("*.py") if "argparse" in p.read_text())
+
+
+@pytest.mark.parametrize("name", ARGPARSE_TOOLS)
+def test_a_tools_help_carries_its_whole_docstring(name):
+    """--help printed only the docstring's first line, cut mid-sentence: now all of it."""
+    import ast
+
+    doc = ast.get_docstring(ast.parse((TOOLS / name).read_text()))
+    assert doc
+    proc = _tool(name, "--help")
+    assert proc.returncode == 0 and "Traceback" not in proc.stderr, proc.stderr
+    shown = {ln.strip() for ln in proc.stdout.splitlines()}
+    missing = [ln.strip() for ln in doc.splitlines() if ln.strip() not in shown]
+    assert missing == [], missing
+    first = doc.split("\n\n")[0]
+    assert first.rstrip().endswith("."), first  # the lead paragraph is whole sentences
+
+
+def test_check_recording_prints_figures_with_sensible_precision():
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location("check_recording", TOOLS / "check_recording.py")
+    assert spec is not None and spec.loader is not None
+    tool = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(tool)
+    assert tool.figure(0.1283199999999997, "us") == "0.1283 us"
+    assert tool.figure(1234.5678, "us") == "1235 us"
+    assert tool.figure(21.0, "us") == "21 us"
+    assert tool.figure(None, "us") == "n/a" and tool.figure(float("nan"), "us") == "n/a"

@@ -134,8 +134,7 @@ def table(rows: list[dict[str, Any]], rate: float, duration: float) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = _Parser(description=__doc__.split("\n\n")[0],
-                formatter_class=argparse.RawDescriptionHelpFormatter)
+    p = _Parser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--duration", type=_positive, default=5.0, help="seconds per link (5)")
     p.add_argument("--rate-hz", type=_positive, default=1000.0, help="loop and frame rate")
     p.add_argument("--links", type=_links, default=["virtual", "serial", "slcan"],

@@ -501,7 +501,8 @@ def markdown_table(load: int, sides: dict[str, dict[str, Any]]) -> str:
 # -- main -----------------------------------------------------------------------------------------
 
 def _parse(argv: list[str] | None) -> argparse.Namespace:
-    ap = _Parser(prog=PROG, description=__doc__.splitlines()[0])
+    ap = _Parser(prog=PROG, description=__doc__,
+                 formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--load", type=int, default=0, metavar="N",
                     help="busy processes pinned to the CPUs other than --cpu (default 0)")
     ap.add_argument("--cycles", type=int, default=10_000,

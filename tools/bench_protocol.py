@@ -89,7 +89,7 @@ def _receivers() -> tuple[object, object]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = _Parser(description=__doc__.splitlines()[0])
+    parser = _Parser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--number", type=_positive_int, default=100_000,
                         help="pairs per repeat, >= 1 (default: 100000)")
     parser.add_argument("--repeat", type=_positive_int, default=7,

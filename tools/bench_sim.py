@@ -117,7 +117,7 @@ def timed(fn):
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = _Parser(description=__doc__.split("\n")[0])
+    ap = _Parser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--runs", type=_positive_int, default=100,
                     help="batch size, >= 1 (default 100)")
     ap.add_argument("--ref-runs", type=_positive_int, default=2,

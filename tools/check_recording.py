@@ -56,11 +56,23 @@ def _tries(text: str) -> int:
     return v
 
 
+def figure(value: float | None, unit: str) -> str:
+    """A measured figure for a person: 4 significant digits (a timing statistic's float
+    noise, 0.1283199999999997 us, is not information), "n/a" where there is none."""
+    if value is None or value != value:  # (NaN)
+        return "n/a"
+    return f"{value:.4g} {unit}"
+
+
 def main(argv: list[str] | None = None) -> int:
-    ap = _Parser(prog=PROG, description=__doc__.splitlines()[0])
-    ap.add_argument("--duration", type=_positive, default=60.0, help="seconds (default 60)")
-    ap.add_argument("--rate-hz", type=_positive, default=1000.0, help="default 1000")
-    ap.add_argument("--tries", type=_tries, default=3, help="runs at most (default 3)")
+    ap = _Parser(prog=PROG, description=__doc__,
+                 formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--duration", type=_positive, default=60.0,
+                    help="the run's length in seconds (default 60)")
+    ap.add_argument("--rate-hz", type=_positive, default=1000.0,
+                    help="the loop's rate (default 1000)")
+    ap.add_argument("--tries", type=_tries, default=3,
+                    help="runs at most, while a host stall ends them with exit 3 (default 3)")
     ap.add_argument("--keep", type=Path, default=None, metavar="FILE.rrd",
                     help="keep the recording here (default: a temporary file)")
     ap.add_argument("job_args", nargs="*", help="after --: more options for the main job")
@@ -112,7 +124,9 @@ def main(argv: list[str] | None = None) -> int:
           f"row), read back in {read_s:.2f} s; telemetry {tel['blocks']} blocks, "
           f"{tel['dropped_blocks']} dropped, logging closed in {tel['close_s']:.2f} s")
     print(f"run: {t['cycles']} cycles, {t['skipped_cycles']} skipped, period error p99 "
-          f"{t['period_error_us']['p99']} us, compute p50 {t['compute_us']['p50']} us")
+          f"{figure(t['period_error_us']['p99'], 'us')}, compute p50 "
+          f"{figure(t['compute_us']['p50'], 'us')}")
+    # repr, not figure(): these lines show that the two agree to the last digit
     for k in ("settling_time_s", "mean_residual_m", "std_residual_m", "energy_j"):
         print(f"  {k:<18} run {out['metrics'][k]!r:<24} file {scored.get('metrics', {}).get(k)!r}")
     for name, ok in checks.items():

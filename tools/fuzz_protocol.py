@@ -485,7 +485,7 @@ def fuzz(inputs: int, seed: int, with_c: bool) -> dict[str, object]:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = _Parser(description=__doc__.splitlines()[0])
+    parser = _Parser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--inputs", type=_positive_int, default=1_000_000,
                         help="inputs per decoder, >= 1 (default: 1000000)")
     parser.add_argument("--seed", type=int, default=1, help="corpus seed (default: 1)")

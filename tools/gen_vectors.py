@@ -415,7 +415,7 @@ def render() -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = _Parser(description=__doc__.splitlines()[0])
+    parser = _Parser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--check", action="store_true", help="fail if vectors.json is stale")
     parser.add_argument("--out", type=_out_path, default=OUT, metavar="FILE",
                         help="the vectors file (default: firmware_protocol/vectors.json)")

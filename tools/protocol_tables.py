@@ -201,7 +201,7 @@ def render_spec(text: str) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = _Parser(description=__doc__.splitlines()[0])
+    parser = _Parser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     mode = parser.add_mutually_exclusive_group()
     mode.add_argument("--write", action="store_true", help="rewrite the tables in SPEC.md")
     mode.add_argument("--check", action="store_true", help="fail if SPEC.md's are stale")

@@ -33,7 +33,7 @@ def _positive_int(text: str) -> int:
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = _Parser(description=__doc__.splitlines()[0])
+    parser = _Parser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("dir", nargs="?", type=Path, default=ROOT / "docs" / "paper",
                         metavar="DIR", help="output directory (default: the repository's "
                         "docs/paper)")
