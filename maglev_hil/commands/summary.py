@@ -72,7 +72,7 @@ def status(summary: dict, supervisor: Any, log: Any, args: Any, loop: Any) -> in
     if fault is not None:
         _err(fault.line())
     if link_error is not None:
-        _err(f"{args.transport}: {link_error}")
+        _err(str(link_error))  # it names its link already ("serial /dev/pts/3: ...")
     if log.error is not None or log.lost:
         missing = (f"{log.lost} of {log.pushed + log.dropped} rows missing from the record"
                    if log.lost else "")

@@ -31,6 +31,7 @@ from maglev_hil.transport.codec import (
     Reason,
     SerialFraming,
 )
+from maglev_hil.transport.wire import open_failure
 
 _READ_MAX = 4096
 
@@ -145,7 +146,7 @@ class SerialPort(RigPort):
         try:
             self._port = serial.serial_for_url(url, baudrate=baud, timeout=0, write_timeout=0)
         except (serial.SerialException, OSError, ValueError) as exc:
-            raise PortError(f"cannot open {url}: {' '.join(str(exc).split())}") from None
+            raise PortError(f"cannot open {url}: {open_failure(exc, url)}") from None
         self.name = f"serial {url}"
         try:
             self._fd = self._port.fileno()
@@ -288,7 +289,12 @@ class CanBusPort(RigPort):
             cfg.setdefault("receive_own_messages", False)
             self.bus = can.Bus(**cfg)
         except Exception as exc:  # noqa: BLE001 - interfaces raise anything; one line
-            raise PortError(f"cannot open the CAN bus: {' '.join(str(exc).split())}") from None
+            from maglev_hil.transport.can import OPEN_HINTS
+
+            hint = OPEN_HINTS.get(str(config.get("interface")))
+            raise PortError(f"cannot open the CAN bus: "
+                            f"{open_failure(exc, str(config.get('channel')))}"
+                            + (f"; {hint}" if hint else "")) from None
         self.name = f"can {cfg.get('interface')}:{cfg.get('channel')} node {node}"
         try:
             fd = self.bus.fileno()

@@ -29,7 +29,7 @@ import serial
 from maglev_hil.argtypes import bounded_int
 from maglev_hil.transport.base import LinkLostError, TransportOpenError, TransportOptions
 from maglev_hil.transport.codec import Message, SerialFraming
-from maglev_hil.transport.wire import WireTransport
+from maglev_hil.transport.wire import WireTransport, open_failure
 
 #: SPEC §4: 921 600 baud carries 1 kHz with room (13.5 % load); the recommended rate.
 DEFAULT_BAUD = 921_600
@@ -98,7 +98,8 @@ class SerialTransport(WireTransport):
             port = serial.serial_for_url(self.url, baudrate=self.baud, timeout=0,
                                          write_timeout=self._write_timeout, exclusive=True)
         except (serial.SerialException, OSError, ValueError) as exc:
-            raise TransportOpenError(f"{self.where}: cannot open: {_why(exc)}") from None
+            raise TransportOpenError(f"{self.where}: cannot open: "
+                                     f"{open_failure(exc, self.url)}") from None
         self.port = port
         try:
             port.set_low_latency_mode(True)

@@ -39,6 +39,8 @@ page 4: the rig restarted) restarts the unwrapping.
 from __future__ import annotations
 
 import contextlib
+import os
+import re
 import time
 from abc import abstractmethod
 from collections import Counter
@@ -458,3 +460,21 @@ class WireTransport(Transport):
                 else version_line(*self.rig_version),
                 "state": self.rig_state, "faults": self.rig_faults,
                 "status": dict(self.rig_status)}
+
+
+def open_failure(exc: BaseException, port: str) -> str:
+    """Why a port or bus did not open, for a line that names it already: pyserial (also
+    under python-can's slcan) repeats the port and the errno ("[Errno 2] could not open
+    port P: [Errno 2] No such file or directory: 'P'"), which the line would show thrice."""
+    errno = getattr(exc, "errno", None)
+    text = " ".join(str(exc).split()) or type(exc).__name__
+    if isinstance(errno, int) and errno > 0:
+        reason = os.strerror(errno)
+        if "exclusively lock" in text:
+            return f"another process holds its exclusive lock ({reason})"
+        return reason
+    prefix, errno_text = f"could not open port {port}: ".lower(), re.compile(r"^\[Errno \d+\] ")
+    text = errno_text.sub("", text)
+    if text.lower().startswith(prefix):
+        text = errno_text.sub("", text[len(prefix):])
+    return text.removesuffix(f": '{port}'")
