@@ -10,6 +10,7 @@ sensor timeout, so a VM stall of a few ms costs superseded frames, not the run.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import shutil
 import signal
@@ -72,16 +73,28 @@ def _pty_stalled(proc: subprocess.CompletedProcess, rig: dict) -> bool:
             and rig.get("loop", {}).get("stalls", 0) > 0)
 
 
+def _armed_run_s(hlog: Path) -> float:
+    """Rig time from the host's first frame to its last [s] (the wire has no other clock)."""
+    h = load_log(hlog)
+    used = np.flatnonzero(h["flags"] & records.FLAG_FRAME)
+    return float(h["t_s"][used[-1]] - h["t_s"][used[0]]) if used.size else 0.0
+
+
 def _run_pair(rig_args: list[str], host_args: list[str], kind: str, tmp: Path,
-              tries: int = 3) -> tuple[subprocess.CompletedProcess, dict, dict, Path, Path]:
+              tries: int = 3, drill_at_s: float | None = None,
+              ) -> tuple[subprocess.CompletedProcess, dict, dict, Path, Path]:
+    """drill_at_s: when the rig's drill comes, in rig time after the Arm; a run that a fault
+    ended well before it was ended by the machine's stall, not by the drill: tried again."""
     for i in range(tries):
         rlog, hlog = tmp / f"rig{i}.npz", tmp / f"host{i}.npz"
         with rig_process([*rig_args], log=rlog) as rp:
             proc, out = run_host([*host_argv(kind, rp.paths[0]), *host_args, "--log",
                                   str(hlog)])
             rig = rp.stop()
+        early = (drill_at_s is not None and proc.returncode == exitcodes.SAFETY_FAULT
+                 and _armed_run_s(hlog) < drill_at_s - 0.1)
         if not ((proc.returncode == exitcodes.SAFETY_FAULT and _stalled(out, rig))
-                or _arming_stalled(proc)):
+                or _arming_stalled(proc) or early):
             return proc, out, rig, hlog, rlog
     why = out["safety"]["faults"][0] if out else error_lines(proc.stderr)
     pytest.skip(f"every try: the machine stalled the run ({why}, as designed)")
@@ -307,20 +320,52 @@ def test_a_rig_killed_mid_run_is_seen_at_once_and_the_host_exits_4(tmp_path, tol
     assert proc.returncode == exitcodes.TRANSPORT_ERROR, proc.stderr
     lines = error_lines(proc.stderr)
     assert len(lines) == 1 and "hung up" in lines[0], proc.stderr
+    assert lines[0].count("serial") == 1 and lines[0].count(rp.paths[0]) == 1  # named once
+    # the kill came at frame 3500 after the Arm: 3.5 s of rig time into the armed run (the
+    # host's first frame follows the Arm by the phase lock's 16 frames and a few)
+    ran_s = h["t_s"][used[-1]] - h["t_s"][used[0]]
+    assert 3.40 <= ran_s < 3.50, ran_s
     assert out["run"]["stopped_by"] == "link"
     assert not h["enable"][final[0]] and h["u_cmd_v"][final[0]] == 0.0  # the safe command
+
+
+def test_the_rigs_drills_count_from_the_arm_not_from_its_start():
+    """A host that takes its time (1.5 s, 1500 frames of an idle rig) to connect and arm:
+    `--kill-at 200` kills the rig 200 frames after the Arm, not 200 ms after its start."""
+    from maglev_hil.transport import TransportError
+    from maglev_hil.transport.serial import SerialTransport
+
+    with rig_process(["--pty", "--kill-at", "200"]) as rp:
+        host = SerialTransport(rp.paths[0], period_s=1e-3, watchdog_ms=250)
+        try:
+            time.sleep(1.0)  # (a host's start-up; the rig's own real-time set-up, too)
+            host.open()
+            time.sleep(0.5)
+            assert rp.proc.poll() is None  # alive 1.5 s after its start: not armed yet
+            host.arm()
+            armed = time.monotonic()
+            rp.proc.wait(10)
+            died_after_s = time.monotonic() - armed
+        finally:
+            with contextlib.suppress(TransportError):  # the rig is gone: no Disarm reply
+                host.close()
+    assert rp.proc.returncode == -signal.SIGKILL
+    assert died_after_s < 2.0  # 200 frames after the Arm, less the ones arm() took
 
 
 def test_a_silent_rig_is_a_sensor_timeout_within_4_cycles(tmp_path):
     """The rig alive, its link silent (a cable cut on the rig's side): exit 3."""
     proc, out, rig, hlog, _ = _run_pair(["--pty", "--silent", "100@3000"],
-                                        ["--duration", "10"], "serial", tmp_path)
+                                        ["--duration", "10"], "serial", tmp_path,
+                                        drill_at_s=3.0)
     assert proc.returncode == exitcodes.SAFETY_FAULT, proc.stderr
     fault = out["safety"]["faults"][0]
     assert fault["kind"] == "sensor_timeout", fault
     h = load_log(hlog)
     used = np.flatnonzero(h["flags"] & records.FLAG_FRAME)
     assert h["cycle"][-2] - h["cycle"][used[-1]] <= 4  # the last row is the final command
+    # silent from frame 3000 after the Arm: 3 s of rig time into the armed run
+    assert 2.90 <= _armed_run_s(hlog) < 3.00
 
 
 @pytest.mark.parametrize("rig_args, kind", [
@@ -328,12 +373,18 @@ def test_a_silent_rig_is_a_sensor_timeout_within_4_cycles(tmp_path):
     (["--inject", "stuck@3000"], "sensor_stuck"),
 ])
 def test_a_sensor_fault_at_the_rig_is_the_hosts_fault(tmp_path, rig_args, kind, tolerant_safety):
-    proc, out, _, _, _ = _run_pair(["--pty", *rig_args],
-                                   ["--duration", "10", "--safety", str(tolerant_safety),
-                                    *TOLERANT], "serial", tmp_path)
+    proc, out, _, hlog, _ = _run_pair(["--pty", *rig_args],
+                                      ["--duration", "10", "--safety", str(tolerant_safety),
+                                       *TOLERANT], "serial", tmp_path,
+                                      drill_at_s=3.0 if kind == "sensor_range" else None)
     assert proc.returncode == exitcodes.SAFETY_FAULT, proc.stderr
     assert out["safety"]["faults"][0]["kind"] == kind
     assert out["diverged"] is (kind == "sensor_range")
+    if kind == "sensor_range":  # --out-of-range counts from the Arm: 3 s into the armed run
+        h = load_log(hlog)
+        used = np.flatnonzero(h["flags"] & records.FLAG_FRAME)
+        at = np.flatnonzero(h["fault"])[0]
+        assert 2.90 <= h["t_s"][at] - h["t_s"][used[0]] <= 3.00
 
 
 @pytest.mark.parametrize("version", ["1.0", "3.0"])

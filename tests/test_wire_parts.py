@@ -206,3 +206,30 @@ def test_status_pages_every_100_ms_and_page_0_on_a_state_change(endpoint):
     assert all(isinstance(m, SensorFrame) for m in ep.tick(1_000_000))
     ep.rig.fault(0x20, 1_500_000)
     assert [type(m).__name__ for m in ep.tick(2_000_000)] == ["StatusSummary", "SensorFrame"]
+
+
+def test_the_drills_count_frames_from_the_arm_not_from_the_rigs_start():
+    """--out-of-range N (and --silent, --kill-at: `arm_frame`) means frame N of the armed
+    run, however many frames the rig sent while the host started and connected."""
+    rig = Rig(load_plant(DEFAULT_PLANT), period_s=1e-3, seed=0)
+    ep = RigEndpoint(rig, RigCodec(), out_of_range_at=5)
+    host = HostCodec()
+    period = 1_000_000
+
+    def frame(k: int) -> SensorFrame:
+        return [m for m in ep.tick(k * period) if isinstance(m, SensorFrame)][0]
+
+    for k in range(700):  # 0.7 s idle: the host starting
+        assert HostCodec.sample(frame(k))[2] != BEYOND_M and ep.arm_frame == -1
+    _reply(ep, host, host.version_request(), 700 * period - 2000)
+    reply = _reply(ep, host, host.arm_request(), 700 * period - 1500)
+    assert reply.result == Result.OK and ep.arm_frame == 0
+    ys = [HostCodec.sample(frame(700 + j))[2] for j in range(8)]
+    assert [y == BEYOND_M for y in ys] == [False] * 5 + [True] * 3  # from frame 5 after Arm
+    assert ep.arm_frame == 8
+    # a second Arm (another host, refused; or the same one again) does not restart the count
+    other = HostCodec(tag=99)
+    _reply(ep, other, other.version_request(), 708 * period + 10)
+    _reply(ep, other, other.arm_request(), 708 * period + 20)
+    frame(708)
+    assert ep.arm_frame == 9

@@ -9,6 +9,10 @@ one bus), or any python-can bus (`--interface`/`--channel`). Faults: the model's
 (`--duration`, SIGINT or SIGTERM) the rig's summary (`--json`: one JSON object on stdout)
 and its own record (`--log FILE.npz`: every cycle, every frame sent, every command received).
 
+The fault drills' frame numbers (`--out-of-range`, `--silent`, `--kill-at`) count from the
+rig's first accepted Arm, so "frame 3500" is 3.5 s into the armed run at 1 kHz however long
+the host took to start; `--inject` counts the rig model's frames, as the main job's does.
+
 Exit status: 0 the rig ran and stopped; 2 bad input; 4 the port could not be opened.
 """
 
@@ -133,8 +137,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="the rig model's injections (rig-side kinds of the main job's "
                         "--inject), e.g. stuck@500")
     f.add_argument("--out-of-range", metavar="FRAME", type=bounded_int(0), default=None,
-                   help="from frame FRAME on the sensor reads beyond its range (sent saturated, "
-                        "valid bit clear)")
+                   help="from frame FRAME after the Arm on, the sensor reads beyond its range "
+                        "(sent saturated, valid bit clear)")
     f.add_argument("--drop", metavar="P", type=_probability, default=0.0,
                    help="drop each unit sent (a frame) with probability P")
     f.add_argument("--corrupt", metavar="P", type=_probability, default=0.0,
@@ -148,9 +152,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     f.add_argument("--delay-ms", metavar="MS", type=non_negative_float, default=2.0,
                    help="the delay of --delay (default: 2 ms)")
     f.add_argument("--silent", metavar="MS@FRAME", type=_silent, default=None,
-                   help="from frame FRAME on, send nothing for MS milliseconds")
+                   help="from frame FRAME after the Arm on, send nothing for MS milliseconds")
     f.add_argument("--kill-at", metavar="FRAME", type=bounded_int(0), default=None,
-                   help="SIGKILL this rig process at frame FRAME (no log, no summary)")
+                   help="SIGKILL this rig process at frame FRAME after the Arm (no log, no "
+                        "summary)")
     f.add_argument("--fault-seed", metavar="N", type=bounded_int(0), default=0,
                    help="seed of the link faults' random stream (default: 0)")
     o = p.add_argument_group("output")

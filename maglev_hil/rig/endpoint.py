@@ -14,8 +14,11 @@ comes back.
     CoilCommand goes to the state machine (armed, fresh, within the limit: obeyed) and its
     round trip is recorded, from the send of the SensorFrame it answers to its arrival, for
     the first command answering each frame.
-  * `out_of_range_at`: from that frame on, the sensor reads beyond its range (a drill: the
-    frame goes out saturated with its valid bit clear, as SPEC §1 says).
+  * `arm_frame`: the index, counted from the first accepted Arm, of the frame the next
+    `tick` makes (-1 before it): the rig process's fault drills count from it, so that
+    "frame 3500" is 3.5 s into the armed run however long the host took to start and arm.
+  * `out_of_range_at`: from that frame after the Arm on, the sensor reads beyond its range
+    (a drill: the frame goes out saturated with its valid bit clear, as SPEC §1 says).
   * `refused(n, t_ns)`: n frames the port's decoder refused (BAD_STREAM counts them).
   * the session: whenever the state machine's session changes (Arm opens one; Disarm,
     Estop, a fault or the watchdog ends it), `set_session` tells the port's decoder, so only
@@ -100,11 +103,15 @@ class RigEndpoint:
         self.controls: Counter[str] = Counter()
         self.refused_versions = 0
         self.rtt_ns: list[int] = []
+        self.arm_frame = -1  # see the module docstring
 
     # -- cycles ---------------------------------------------------------------------------
     def tick(self, t_ns: int) -> list[Message]:
         """One cycle at rig time t_ns: the messages to send (SensorFrame, Status pages)."""
         rig, codec = self.rig, self.codec
+        since_arm = self.arm_frame
+        if since_arm >= 0:
+            self.arm_frame = since_arm + 1
         f = rig.sample(t_ns)
         out: list[Message] = []
         self._state_changed(out)
@@ -118,7 +125,7 @@ class RigEndpoint:
             rec.tx_pos.append(0)
             rec.tx_status.append(_NO_SEND)
             return out
-        x1 = f.x1_m if f.seq < self.out_of_range_at else math.inf  # the sensor's range ends
+        x1 = f.x1_m if since_arm < self.out_of_range_at else math.inf  # the sensor's range ends
         frame = codec.sensor_frame(f.seq, f.t_us, x1, f.status)
         rec.tx_seq.append(f.seq)
         rec.tx_t_ns.append(t_ns)
@@ -206,6 +213,8 @@ class RigEndpoint:
             value = codec.version
         else:
             result, value = rig.control(req.opcode, req.arg, t_ns)
+            if req.opcode == Opcode.ARM and result == Result.OK and self.arm_frame < 0:
+                self.arm_frame = 0  # the drills' count starts at the next frame
         out: list[Message] = []
         self._state_changed(out)
         sm = rig.sm

@@ -12,8 +12,13 @@ sends them when their time comes (`pop_due`).
   duplicate P   each unit is sent twice with probability P
   reorder P     each unit is held back and sent after the next one with probability P
   delay P, MS   each unit is sent MS later with probability P
-  silent MS@N   from the rig's frame N on, nothing is sent for MS milliseconds
-  kill N        the rig process kills itself (SIGKILL) at frame N: see `maglev-hil rig`
+  silent MS@N   from frame N after the Arm on, nothing is sent for MS milliseconds
+  kill N        the rig process kills itself (SIGKILL) at frame N after the Arm: see
+                `maglev-hil rig`
+
+Frames are counted from the rig's first accepted Arm (`RigEndpoint.arm_frame`), not from
+the process's start, so a drill happens at the same point of the armed run however long
+the host took to connect.
 """
 
 from __future__ import annotations
@@ -90,7 +95,7 @@ class LinkFaults:
         self._silent_from = NEVER
 
     def frame(self, k: int, now_ns: int) -> None:
-        """The rig's frame k starts now (the silent window opens at its frame)."""
+        """Frame k after the Arm starts now (the silent window opens at its frame)."""
         if k == self.spec.silent_at:
             self._silent_from = now_ns
             self._silent_until = now_ns + int(self.spec.silent_ms * 1e6)

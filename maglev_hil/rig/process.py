@@ -49,7 +49,8 @@ class LoopStats:
 
 class RigLoop:
     """`endpoint` behind `port` at `period_s`; `kill_at`: SIGKILL this process at that frame
-    (a drill: the rig dies with no goodbye, no log)."""
+    after the first Arm (`RigEndpoint.arm_frame`; a drill: the rig dies with no goodbye, no
+    log). The link faults' silent window counts its frame from the Arm too."""
 
     def __init__(self, endpoint: RigEndpoint, port: RigPort, period_s: float,
                  spin_ns: int = DEFAULT_SPIN_NS, kill_at: int = -1) -> None:
@@ -99,9 +100,11 @@ class RigLoop:
                     st.late_ticks += 1
                 if late > st.max_tick_lateness_ns:
                     st.max_tick_lateness_ns = late
-                if k == self.kill_at:
-                    os.kill(os.getpid(), signal.SIGKILL)
-                faults.frame(k, now)
+                since_arm = ep.arm_frame
+                if since_arm >= 0:
+                    if since_arm == self.kill_at:
+                        os.kill(os.getpid(), signal.SIGKILL)
+                    faults.frame(since_arm, now)
                 msgs = ep.tick(due - t0)
                 went = port.send(msgs, clock())
                 sent_at = clock()
