@@ -9,6 +9,7 @@ import signal
 import subprocess
 import sys
 import time
+import tomllib
 import venv
 from pathlib import Path
 
@@ -126,14 +127,31 @@ def test_log_says_where_it_wrote(tmp_path: Path):
 
 
 def test_a_non_editable_install_runs_from_another_directory(tmp_path: Path):
-    """`pip install .` (not -e) into a fresh virtual environment: the main job and simulate
-    run from an unrelated directory with the packaged default configs."""
+    """`pip install .` (not -e): the wheel built the way pip builds it for a user, in a fresh
+    virtual environment without the `wheel` package (pip's isolated build, with only what
+    [build-system] requires); installed, the main job and simulate run from an unrelated
+    directory with the packaged default configs."""
+    build = tomllib.loads((ROOT / "pyproject.toml").read_text())["build-system"]
+    assert not any(r.split(">")[0].strip() == "wheel" for r in build["requires"])
+    builder = tmp_path / "builder"  # a new user's venv: pip and nothing else
+    venv.create(builder, with_pip=True)
+    bpy = builder / "bin" / "python"
+    no_wheel = subprocess.run([bpy, "-c", "import wheel"], capture_output=True)
+    assert no_wheel.returncode != 0  # (ensurepip installs no `wheel`)
+    dist = tmp_path / "dist"
+    r = subprocess.run([bpy, "-m", "pip", "wheel", "-q", "--no-deps", "-w", str(dist),
+                        str(ROOT)], capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-3000:]
+    (wheel,) = dist.glob("maglev_hil-*.whl")
+    # installed where the dependencies are (the system site), the project from its wheel
+    # (--ignore-installed: the system site's editable install of the same version is not it)
     env_dir = tmp_path / "venv"
     venv.create(env_dir, system_site_packages=True, with_pip=True)
     py = env_dir / "bin" / "python"
-    # the dependencies come from the system site; the project itself from a built wheel
-    subprocess.run([py, "-m", "pip", "install", "-q", "--no-deps", "--no-build-isolation",
-                    str(ROOT)], check=True, capture_output=True, timeout=300)
+    r = subprocess.run([py, "-m", "pip", "install", "-q", "--no-deps", "--ignore-installed",
+                        str(wheel)],
+                       capture_output=True, text=True, timeout=300)
+    assert r.returncode == 0, r.stderr[-3000:]
     elsewhere = tmp_path / "elsewhere"
     elsewhere.mkdir()
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
