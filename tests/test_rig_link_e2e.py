@@ -12,6 +12,7 @@ how fast the link is are figures of tools/bench_link.py.
 
 from __future__ import annotations
 
+import contextlib
 import json
 import shutil
 import signal
@@ -52,6 +53,13 @@ def _wait_for_progress(proc: subprocess.Popen) -> None:
     while "cycles" not in (line := proc.stderr.readline()):
         assert line, f"the host ended before its loop ran: {''.join(seen)}"
         seen.append(line)
+
+
+def _armed_run_s(hlog: Path) -> float:
+    """Rig time from the host's first frame to its last [s] (the wire has no other clock)."""
+    h = load_log(hlog)
+    used = np.flatnonzero(h["flags"] & records.FLAG_FRAME)
+    return float(h["t_s"][used[-1]] - h["t_s"][used[0]]) if used.size else 0.0
 
 
 def _measured(path: Path) -> dict:
@@ -186,7 +194,11 @@ def test_a_rig_killed_mid_run_is_seen_and_the_host_exits_4(tmp_path):
     assert proc.returncode == exitcodes.TRANSPORT_ERROR, proc.stderr
     lines = error_lines(proc.stderr)
     assert len(lines) == 1 and "hung up" in lines[0], proc.stderr
+    assert lines[0].count("serial") == 1 and lines[0].count(rp.paths[0]) == 1  # named once
     assert out["run"]["stopped_by"] == "link"
+    # the kill came at frame 3500 after the Arm: 3.5 s of rig time into the armed run (the
+    # host's first frame follows the Arm by the phase lock's 16 frames and a few)
+    assert 3.40 <= _armed_run_s(hlog) < 3.50
     h = load_log(hlog)
     final = np.flatnonzero(h["flags"] & records.FLAG_FINAL)
     assert len(final) == 1 and final[0] == len(h["flags"]) - 1
@@ -204,6 +216,32 @@ def test_a_silent_rig_is_a_sensor_timeout_within_its_cycles(tmp_path):
     h = load_log(hlog)
     used = np.flatnonzero(h["flags"] & records.FLAG_FRAME)
     assert h["cycle"][-2] - h["cycle"][used[-1]] == 200  # the last row is the final command
+    # silent from frame 3000 after the Arm: 3 s of rig time into the armed run
+    assert 2.90 <= _armed_run_s(hlog) < 3.00
+
+
+def test_the_rigs_drills_count_from_the_arm_not_from_its_start():
+    """A host that takes its time (1.5 s, 1500 frames of an idle rig) to connect and arm:
+    `--kill-at 200` kills the rig 200 frames after the Arm, not 200 ms after its start."""
+    from maglev_hil.transport import TransportError
+    from maglev_hil.transport.serial import SerialTransport
+
+    with rig_process(["--pty", "--kill-at", "200"]) as rp:
+        host = SerialTransport(rp.paths[0], period_s=1e-3, watchdog_ms=250)
+        try:
+            time.sleep(1.0)  # (a host's start-up; the rig's own real-time set-up, too)
+            host.open()
+            time.sleep(0.5)
+            assert rp.proc.poll() is None  # alive 1.5 s after its start: not armed yet
+            host.arm()
+            armed = time.monotonic()
+            rp.proc.wait(10)
+            died_after_s = time.monotonic() - armed
+        finally:
+            with contextlib.suppress(TransportError):  # the rig is gone: no Disarm reply
+                host.close()
+    assert rp.proc.returncode == -signal.SIGKILL
+    assert died_after_s < 2.0  # 200 frames after the Arm, less the ones arm() took
 
 
 @pytest.mark.parametrize("rig_args, kind", [
@@ -211,11 +249,16 @@ def test_a_silent_rig_is_a_sensor_timeout_within_its_cycles(tmp_path):
     (["--inject", "stuck@3000"], "sensor_stuck"),
 ])
 def test_a_sensor_fault_at_the_rig_is_the_hosts_fault(tmp_path, rig_args, kind):
-    proc, out, _, _, _ = _run_pair(["--pty", *rig_args], ["--duration", "10", *SHARED],
-                                   "serial", tmp_path)
+    proc, out, _, hlog, _ = _run_pair(["--pty", *rig_args], ["--duration", "10", *SHARED],
+                                      "serial", tmp_path)
     assert proc.returncode == exitcodes.SAFETY_FAULT, proc.stderr
     assert out["safety"]["faults"][0]["kind"] == kind
     assert out["diverged"] is (kind == "sensor_range")
+    if kind == "sensor_range":  # --out-of-range counts from the Arm: 3 s into the armed run
+        h = load_log(hlog)
+        used = np.flatnonzero(h["flags"] & records.FLAG_FRAME)
+        at = np.flatnonzero(h["fault"])[0]
+        assert 2.90 <= h["t_s"][at] - h["t_s"][used[0]] <= 3.00
 
 
 def test_a_latched_rig_fault_refuses_the_run_until_cleared(tmp_path):

@@ -25,7 +25,13 @@ from typing import Any
 
 from maglev_hil import exitcodes, rig_faults
 from maglev_hil.commands import summary as report
-from maglev_hil.commands._common import add_config_arguments, fail, finite_float
+from maglev_hil.commands._common import (
+    add_config_arguments,
+    config_file,
+    config_help,
+    fail,
+    finite_float,
+)
 from maglev_hil.config import ConfigError, load_controller, load_plant
 from maglev_hil.control import build_controller, build_estimator
 from maglev_hil.logging import ProgressSpec, Recorder, Sink, sink_for_path
@@ -49,9 +55,11 @@ from maglev_hil.transport import (
 )
 from maglev_hil.transport.base import STATUS_FAULTED
 
-DESCRIPTION = ("Run the 1 ms control loop against a rig (the main job). Other commands: "
-               "'maglev-hil simulate --help' (offline simulation), 'maglev-hil reproduce "
-               "--help' (the paper's figures).")
+DESCRIPTION = ("Run the 1 ms control loop against a rig (the main job). The other commands "
+               "are listed below; each has its own --help.")
+#: What `main` can return: report.status gives 0, 3, 4 or 5; a bad input is 2.
+EXIT_STATUSES = (exitcodes.OK, exitcodes.BAD_INPUT, exitcodes.SAFETY_FAULT,
+                 exitcodes.TRANSPORT_ERROR, exitcodes.LOG_INCOMPLETE)
 
 #: At most this many slots per run: the timing record is preallocated per slot (36 bytes each,
 #: locked in memory under --rt), so 1e7 slots (2.8 h at 1 kHz) cost 360 MB.
@@ -66,8 +74,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     g = parser.add_argument_group("closed-loop run")
     g.add_argument("--transport", metavar="NAME", required=True, choices=sorted(BACKENDS),
                    help=f"the rig link: {', '.join(sorted(BACKENDS))} (required)")
-    g.add_argument("--safety", metavar="FILE", type=Path, default=DEFAULT_SAFETY,
-                   help="safety limits YAML (default: the packaged configs/safety/default.yaml)")
+    g.add_argument("--safety", metavar="CONFIG", type=config_file("safety"),
+                   default=DEFAULT_SAFETY,
+                   help=config_help("the safety limits", "safety", default=DEFAULT_SAFETY))
     g.add_argument("--duration", metavar="S", default=10.0,
                    type=finite_float(lambda v: v > 0.0, "must be > 0"),
                    help="run length in seconds (default: 10)")

@@ -8,20 +8,30 @@ import time
 from pathlib import Path
 
 from maglev_hil import exitcodes
-from maglev_hil.commands._common import bounded_int, fail, positive_float
+from maglev_hil.commands._common import (
+    bounded_int,
+    config_file,
+    config_help,
+    fail,
+    positive_float,
+)
+from maglev_hil.deps import pyplot, require
 
-DESCRIPTION = ("Seeded sweeps of sampled-data runs over rig mismatch (each parameter, coil lag, "
+DESCRIPTION = ("Run a control study: seeded sweeps of simulations, on Dask. Sweeps "
+               "sampled-data runs over rig mismatch (each parameter, coil lag, "
                "a constant force), sensor noise, period, delay and quantisation, estimator, "
                "discretization, controller and gains, gap sign, and a random family of "
                "mismatched rigs; Table III-style Markdown and PNG plots. Runs on Dask: an "
                "in-process cluster by default, --workers N local processes (127.0.0.1 only), "
                "or any scheduler with --scheduler. The numbers do not depend on the workers.")
+#: 4: the --scheduler could not be reached.
+EXIT_STATUSES = (exitcodes.OK, exitcodes.BAD_INPUT, exitcodes.TRANSPORT_ERROR)
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("config", type=Path, metavar="CONFIG.yaml",
-                   help="the study file (docs/control-study.md describes its keys; examples "
-                        "in configs/studies/)")
+    p.add_argument("config", type=config_file("studies"), metavar="STUDY",
+                   help=config_help("the study file (docs/control-study.md describes its "
+                                    "keys)", "studies"))
     p.add_argument("--out", type=Path, required=True, metavar="DIR",
                    help="write study.md, study.json and the plots here")
     p.add_argument("--scheduler", metavar="ADDRESS", default=None,
@@ -49,11 +59,9 @@ def main(args: argparse.Namespace) -> int:
         args.out.mkdir(parents=True, exist_ok=True)
     except OSError as exc:
         return fail(f"--out {args.out}: {exc.strerror}")
+    require("dask.distributed", "dask[distributed]>=2024.1")  # before any work: one line
     if not args.no_plots:
-        try:
-            import matplotlib  # noqa: F401
-        except ImportError:
-            return fail("the plots need matplotlib: pip install matplotlib (or use --no-plots)")
+        pyplot()
     t0 = time.perf_counter()
     try:
         results = st.run_tasks(s.tasks, args.scheduler, args.workers, args.progress)
