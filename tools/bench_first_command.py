@@ -100,10 +100,8 @@ def spread(label: str, runs: list[dict[str, Any]]) -> str:
 
 
 def main() -> int:
-    ap = argparse.ArgumentParser(
-        prog="bench_first_command",
-        description="The README's first command, --runs times observing and --runs times "
-                    "enforcing the virtual rig's watchdog, beside a user's load.")
+    ap = argparse.ArgumentParser(prog="bench_first_command", description=__doc__,
+                                 formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--runs", type=int, default=10, help="runs per watchdog mode (default 10)")
     ap.add_argument("--duration", type=float, default=10.0,
                     help="each run's --duration in seconds (default 10, the README's)")
