@@ -11,10 +11,12 @@ the host side.
   c        the C rig (`maglev-hil rig --pty --firmware c`), when gcc is there
 
 Each link runs `--duration` seconds at `--rate-hz`; the rig gets a 250 ms watchdog and the host
-a 200-cycle sensor timeout (as tools/bench_loop.py does) so that a stall of this machine
-costs samples, not the run (the figures still include the stall). Prints a Markdown table
-(p50 / p99 / max, microseconds, and the
-round trips counted) and, with --json, one JSON object.
+the packaged shared-machine safety file (a 200-cycle sensor timeout) so that a stall of this
+machine costs samples, not the run (the figures still include the stall). Beside the round
+trips, how the loop regulated over each link: the settling time and the residual's standard
+deviation of the host's run (from the measured position; the tests check only that it
+settled). Prints a Markdown table (p50 / p99 / max, microseconds, the round trips counted,
+the two metrics) and, with --json, one JSON object.
 
     python tools/bench_link.py [--duration 5] [--rate-hz 1000] [--links virtual,serial,slcan]
 """
@@ -29,11 +31,13 @@ import shutil
 import signal
 import subprocess
 import sys
-import tempfile
 from pathlib import Path
 from typing import Any, NoReturn
 
 LINKS = ("virtual", "serial", "slcan", "c")
+#: The packaged safety limits for a machine that stalls now and then (a 200-cycle timeout).
+SHARED_SAFETY = (Path(__file__).resolve().parent.parent / "maglev_hil" / "configs" / "safety"
+                 / "shared-machine.yaml")
 PY = sys.executable
 
 
@@ -98,7 +102,7 @@ def measure(link: str, duration: float, rate: float, safety: Path) -> dict[str, 
         c = host.get("timing", {}).get("compute_us", {})
         rtt = {"p50": c.get("p50"), "p99": c.get("p99"), "max": c.get("max"),
                "n": host.get("timing", {}).get("cycles")}
-        return {"link": link, **rtt, "host": _end(host)}
+        return {"link": link, **rtt, "host": _end(host), **_regulation(host)}
     if link == "slcan":
         rig_args = ["--slcan-pty"]
         host_args = ["--transport", "can", "--interface", "slcan", "--channel", "{PTY}",
@@ -110,7 +114,12 @@ def measure(link: str, duration: float, rate: float, safety: Path) -> dict[str, 
     r = rig.get("link", {}).get("rtt_us", {})
     return {"link": link, "p50": r.get("p50"), "p99": r.get("p99"), "max": r.get("max"),
             "n": r.get("n"), "host": _end(host),
-            "host_side_us": host.get("link", {}).get("rtt_us")}
+            "host_side_us": host.get("link", {}).get("rtt_us"), **_regulation(host)}
+
+
+def _regulation(host: dict[str, Any]) -> dict[str, Any]:
+    m = host.get("metrics") or {}
+    return {"settling_s": m.get("settling_time_s"), "std_residual_m": m.get("std_residual_m")}
 
 
 def _end(host: dict[str, Any]) -> str:
@@ -126,10 +135,14 @@ def _fmt(v: Any) -> str:
 def table(rows: list[dict[str, Any]], rate: float, duration: float) -> str:
     out = [f"Round trip, rig send to rig receive [us] ({rate:g} Hz, {duration:g} s per link, "
            f"{platform.node()}, {os.cpu_count()} CPUs)", "",
-           "| link | p50 | p99 | max | round trips | host run |", "|---|---|---|---|---|---|"]
+           "| link | p50 | p99 | max | round trips | settling [s] | residual std [um] | "
+           "host run |", "|---|---|---|---|---|---|---|---|"]
     for r in rows:
+        settle, std = r["settling_s"], r["std_residual_m"]
         out.append(f"| {r['link']} | {_fmt(r['p50'])} | {_fmt(r['p99'])} | {_fmt(r['max'])} | "
-                   f"{r['n'] if r['n'] is not None else 'n/a'} | {r['host']} |")
+                   f"{r['n'] if r['n'] is not None else 'n/a'} | "
+                   f"{'n/a' if settle is None else f'{settle:.3f}'} | "
+                   f"{'n/a' if std is None else f'{std * 1e6:.2f}'} | {r['host']} |")
     return "\n".join(out)
 
 
@@ -144,10 +157,7 @@ def main(argv: list[str] | None = None) -> int:
     args = p.parse_args(argv)
     if "c" in args.links and shutil.which("gcc") is None:
         p.error("--links c needs gcc")
-    with tempfile.TemporaryDirectory() as tmp:
-        safety = Path(tmp) / "bench_safety.yaml"
-        safety.write_text("sensor:\n  timeout_frames: 200\n")
-        rows = [measure(link, args.duration, args.rate_hz, safety) for link in args.links]
+    rows = [measure(link, args.duration, args.rate_hz, SHARED_SAFETY) for link in args.links]
     if args.json:
         print(json.dumps({"rate_hz": args.rate_hz, "duration_s": args.duration,
                           "links": rows}))
