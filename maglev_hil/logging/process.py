@@ -9,6 +9,14 @@ its sinks with the whole-run extras and sends the whole record back for the summ
 
 If the child dies, the loop goes on: rows that found the ring full are counted (`dropped`),
 and `close()` reports the rows the child never took and why (`LogResult`).
+
+If the control process dies (SIGKILL included), the child must not outlive it: a process
+holding the whole record (hundreds of MB on a long run) that waits forever for a reader is
+an orphan nobody ends. It notices at its next drain (the pipe's end-of-file, or its parent
+pid changing: the drain interval at most), drains what is in the ring, closes its sinks (the
+`--log` file and any recording written, holding every row it took) and exits without a
+reply. For the end-of-file to come, the child closes its copy of the parent's end of the
+pipe (the fork duplicated it); and no send of the child waits past its parent's death.
 """
 
 from __future__ import annotations
@@ -19,8 +27,9 @@ import multiprocessing.util
 import os
 import signal
 import sys
+import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -31,6 +40,10 @@ from maglev_hil.logging.sinks import MemorySink, Sink
 
 #: How long close() waits for the child to hand the record back before giving up on it.
 CLOSE_TIMEOUT_S = 30.0
+#: How long the child waits for close()'s message once told to stop.
+EXTRA_TIMEOUT_S = 5.0
+#: How often the child, blocked in its reply, checks that its parent is still there.
+PARENT_POLL_S = 0.05
 
 
 @dataclass(frozen=True)
@@ -74,7 +87,7 @@ class Recorder:
         self._conn, child_conn = ctx.Pipe()
         self._proc = ctx.Process(target=_child_main, name="maglev-log", daemon=True,
                                  args=(self.ring, list(sinks), child_conn, drain_interval_s,
-                                       progress, os.getpid(), cpus))
+                                       progress, os.getpid(), cpus, self._conn))
         self._proc.start()
         # a Recorder never closed (a crash in the caller) must not keep the interpreter
         # waiting at exit for a child that ignores SIGTERM: kill it first
@@ -139,11 +152,14 @@ def _kill(proc: mp.process.BaseProcess) -> None:
 
 def _child_main(ring: SharedRing, sinks: list[Sink], conn, interval_s: float,  # noqa: ANN001
                 progress: ProgressSpec | None, parent_pid: int,
-                cpus: set[int] | None = None) -> None:
+                cpus: set[int] | None = None, parent_end=None) -> None:  # noqa: ANN001
     """Pin to `cpus`, start the sinks that start (`start()`: telemetry threads, which inherit
-    the pinning), drain the ring until the parent says stop (or is gone), close and reply."""
+    the pinning), drain the ring until the parent says stop (or is gone), close and reply
+    (only to a parent that is still there)."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle
     signal.signal(signal.SIGTERM, signal.SIG_IGN)
+    if parent_end is not None:  # the fork's copy: with it open, the parent's death is no EOF
+        parent_end.close()
     if cpus:
         with contextlib.suppress(AttributeError, OSError, ValueError):
             os.sched_setaffinity(0, cpus)
@@ -153,6 +169,9 @@ def _child_main(ring: SharedRing, sinks: list[Sink], conn, interval_s: float,  #
     live: list[Sink] = [memory, *sinks]
     line = ProgressLine(progress.duration_s, progress.tty) if progress is not None else None
     taken = 0
+
+    def orphaned() -> bool:
+        return os.getppid() != parent_pid
 
     def feed(block: np.ndarray) -> None:
         nonlocal error
@@ -171,18 +190,45 @@ def _child_main(ring: SharedRing, sinks: list[Sink], conn, interval_s: float,  #
             feed(block)
         if line is not None:
             line.update(ring.latest())
-        if stop or os.getppid() != parent_pid:
+        if stop or orphaned():
             break
-        conn.poll(interval_s)  # a sleep that close()'s message (or the parent's exit) cuts short
-    extra = conn.recv() if conn.poll(5.0) else {}
+        # a sleep that close()'s message cuts short, or the parent's death (EOF): in that
+        # case the parent pid changes right after, and the next pass sees it
+        conn.poll(interval_s)
+    extra = {} if orphaned() else _receive(conn, EXTRA_TIMEOUT_S)
     if line is not None:
         line.end()
     error = close_sinks(live, extra, error)
-    with contextlib.suppress(OSError):  # the parent is gone: nobody to tell
-        conn.send({"rows": memory.array(), "taken": taken, "error": error,
-                   "progress_shown": bool(line is not None and line.shown),
-                   "reports": sink_reports(sinks)})
+    if not orphaned():
+        _reply(conn, {"rows": memory.array(), "taken": taken, "error": error,
+                      "progress_shown": bool(line is not None and line.shown),
+                      "reports": sink_reports(sinks)}, orphaned)
     sys.stderr.flush()
+
+
+def _receive(conn, timeout_s: float) -> dict:  # noqa: ANN001 - a multiprocessing Connection
+    """close()'s message (the whole-run extras), or {} if none comes in time or the parent
+    is gone (the pipe's EOF)."""
+    try:
+        return conn.recv() if conn.poll(timeout_s) else {}
+    except (EOFError, OSError):
+        return {}
+
+
+def _reply(conn, message: dict, orphaned: Callable[[], bool]) -> None:  # noqa: ANN001
+    """Send `message`, waiting for its reader only while the parent lives. A pipe blocks a
+    writer whose message is larger than its buffer until the reader reads, so the send runs
+    in a daemon thread; if the parent dies first, the child stops waiting (and exits, the
+    thread with it)."""
+
+    def send() -> None:
+        with contextlib.suppress(OSError):  # EPIPE: the parent went while reading
+            conn.send(message)
+
+    sender = threading.Thread(target=send, name="maglev-log-reply", daemon=True)
+    sender.start()
+    while sender.is_alive() and not orphaned():
+        sender.join(PARENT_POLL_S)
 
 
 def start_sinks(sinks: Sequence[Sink]) -> None:
