@@ -39,7 +39,8 @@ def write_offline(sinks: Sequence[Sink], rows: np.ndarray, extra: dict | None = 
     ctx = mp.get_context("fork")
     parent, child = ctx.Pipe()
     proc = ctx.Process(target=_child, name="maglev-log", daemon=True,
-                       args=(list(sinks), rows, dict(extra or {}), block_rows, child, linger))
+                       args=(list(sinks), rows, dict(extra or {}), block_rows, child, linger,
+                             os.getpid()))
     proc.start()
     child.close()
     try:
@@ -70,7 +71,10 @@ def _end(proc: mp.process.BaseProcess) -> None:
 
 
 def _child(sinks: list[Sink], rows: np.ndarray, extra: dict, block_rows: int,  # noqa: PLR0913
-           conn, linger: bool) -> None:  # noqa: ANN001 - a multiprocessing Connection
+           conn, linger: bool, parent: int) -> None:  # noqa: ANN001 - a Connection
+    """Feed, close, reply; with `linger`, serve until ended or until `parent` (the pid
+    that started it, passed in: a parent that died while the sinks were fed must not make
+    init the parent waited for) is gone."""
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle
     start_sinks(sinks)
     error: str | None = None
@@ -84,6 +88,5 @@ def _child(sinks: list[Sink], rows: np.ndarray, extra: dict, block_rows: int,  #
     error = close_sinks(sinks, extra, error)
     with contextlib.suppress(OSError):
         conn.send({"error": error, "reports": sink_reports(sinks)})
-    parent = os.getppid()
     while linger and os.getppid() == parent:  # serve until ended, or until the parent is gone
         time.sleep(0.5)
