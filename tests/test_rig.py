@@ -377,12 +377,15 @@ def test_step_reproduces_the_sampled_data_step(plant_cfg):
     assert rig.t_ns == MS and rig.truth() == _adv(plant_cfg, plant_cfg.x0, 0.7, 1e-3, 4)
 
 
-def test_record_grows_by_doubling(plant_cfg):
+def test_record_is_a_ring_of_the_newest_rows_never_grown(plant_cfg):
     rig = _rig(plant_cfg, capacity=4)
+    buf = rig.record.buf
     for k in range(9):
         rig.sample(k * MS)
-    assert rig.record.capacity == 16 and len(rig.record) == 9
-    assert rig.record["t_ns"].tolist() == [k * MS for k in range(9)]
+    assert rig.record.buf is buf and rig.record.capacity == 4
+    assert len(rig.record) == 4 and rig.record.n == 9 and rig.record.dropped == 5
+    assert rig.record["t_ns"].tolist() == [k * MS for k in range(5, 9)]
+    assert rig.summary()["cycles"] == 9
 
 
 def test_summary(plant_cfg):

@@ -7,7 +7,11 @@ ptys (`--slcan-pty`, for the host's python-can ``slcan`` interface; `--hosts N` 
 one bus), or any python-can bus (`--interface`/`--channel`). Faults: the model's own
 (`--inject KIND@N`) and the link's (`--drop`, `--corrupt`, ...: `rig.linkfaults`). On exit
 (`--duration`, SIGINT or SIGTERM) the rig's summary (`--json`: one JSON object on stdout)
-and its own record (`--log FILE.npz`: every cycle, every frame sent, every command received).
+and its own record (`--log FILE.npz`: every cycle, every frame sent, every command received
+while armed). The records are fixed-size rings, so the rig's memory stays bounded however
+long it runs: with `--log` a writer thread takes every row out to the file's spill as it
+comes (`rig.logwriter`); without, the rings keep the newest rows and count the rest
+(`record` in the summary).
 
 Exit status: 0 the rig ran and stopped; 2 bad input; 4 the port could not be opened.
 """
@@ -33,8 +37,10 @@ from maglev_hil.config import DEFAULT_PLANT, ConfigError, load_plant
 from maglev_hil.rig import Rig, parse_injections, rig_side
 from maglev_hil.rig.endpoint import RigEndpoint
 from maglev_hil.rig.linkfaults import FaultSpec, LinkFaults, parse_silent
+from maglev_hil.rig.logwriter import LogWriter
 from maglev_hil.rig.ports import CanBusPort, PortError, RigPort, SerialPort, SlcanPort
 from maglev_hil.rig.process import DEFAULT_SPIN_NS, RigLoop
+from maglev_hil.rig.rowring import RowRing
 from maglev_hil.transport.codec import PROTOCOL_MAJOR, PROTOCOL_MINOR, RigCodec
 from maglev_hil.transport.virtual import watchdog_ms_for
 
@@ -220,6 +226,14 @@ def main(args: argparse.Namespace) -> int:
                            else args.out_of_range)
     loop = RigLoop(endpoint, port, period_s, spin_ns=int(args.spin_us * 1e3),
                    kill_at=spec.kill_at)
+    rings = {"rig": rig.record, **endpoint.record.rings()}
+    writer = None
+    if args.log is not None:
+        try:  # the file created now: a bad path fails before the run
+            writer = LogWriter(args.log, rings)
+        except OSError as exc:
+            port.close()
+            return fail(f"--log: {args.log}: {exc.strerror or exc}")
     for path in getattr(port, "paths", [port.path] if port.path else []):
         print(path, flush=True)
 
@@ -239,19 +253,25 @@ def main(args: argparse.Namespace) -> int:
                 cpus = sorted(os.sched_getaffinity(0))
                 cpu = cpus[0] if len(cpus) > 1 else default_cpu()
             rt = setup_realtime(args.rt_priority, cpu, report=lambda line: None)
+        if writer is not None:  # after the set-up: the loop's priority and CPU (logwriter)
+            writer.start()
         loop.run(args.duration)
     finally:
         if rt is not None:
             rt.restore()
         port.close()
+        if writer is not None:
+            writer.stop()  # the last rows taken (the summary counts them)
         for s, h in old.items():
             signal.signal(s, h)
     summary = _summary(args, rig, endpoint, loop, port, spec, rt)
-    if args.log is not None:
+    summary["record"] = _record_summary(rings, writer)
+    if writer is not None:
         try:
-            _write_log(args.log, rig, endpoint, summary)
+            writer.finish({"summary_json": np.array(json.dumps(summary, default=_plain))})
         except OSError as exc:
             return fail(f"--log: {args.log}: {exc.strerror or exc}")
+        print(f"maglev-hil rig: log written to {writer.path}", file=sys.stderr, flush=True)
     if args.json:
         print(json.dumps(summary, default=_plain, allow_nan=False), flush=True)
     return exitcodes.OK
@@ -295,12 +315,18 @@ def _summary(args: argparse.Namespace, rig: Rig, endpoint: RigEndpoint, loop: Ri
     }
 
 
-def _write_log(path: Path, rig: Rig, endpoint: RigEndpoint, summary: dict[str, Any]) -> None:
-    arrays = {f"rig_{k}": v for k, v in rig.record.arrays().items()}
-    arrays.update(endpoint.record.arrays())
-    arrays["summary_json"] = np.array(json.dumps(summary, default=_plain))
-    np.savez(path, **arrays)  # type: ignore[arg-type]
-    print(f"maglev-hil rig: log written to {path}", file=sys.stderr, flush=True)
+def _record_summary(rings: dict[str, RowRing], writer: LogWriter | None) -> dict[str, Any]:
+    """Rows per record (rig cycles, frames, commands not ignored) and those missing from
+    what the rig keeps: with --log, rows the writer lost; without, rows outside the
+    rings' windows."""
+    out: dict[str, Any] = {"log": None, "rows": {p: r.n for p, r in rings.items()}}
+    if writer is not None:
+        report = writer.report()
+        out.update(log=report["path"], dropped=report["lost"], error=report["error"])
+    else:
+        out.update(held={p: len(r) for p, r in rings.items()},
+                   dropped={p: r.dropped for p, r in rings.items()})
+    return out
 
 
 def _plain(o: object) -> object:

@@ -80,7 +80,12 @@ def run(args: Any, period_s: float, watchdog_ms: int, cpu: int | None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         log = Path(tmp) / "plant.npz"
         plant_argv = [sys.executable, "-m", "maglev_hil.rig.plant_pipe", "--plant",
-                      str(args.plant), "--seed", str(args.seed), "--log", str(log)]
+                      str(args.plant), "--seed", str(args.seed)]
+        if args.log is not None:  # a record kept only when asked for: the run is open-ended
+            plant_argv += ["--log", str(log)]
+        if args.rt:  # applied by the plant itself, before it starts its log writer
+            plant_argv += ["--rt-priority", str(max(1, args.rt_priority - 1))]
+            plant_argv += [] if cpu is None else ["--cpu", str(cpu)]
         if args.noise_std is not None:
             plant_argv += ["--noise-std", repr(args.noise_std)]
         plant = subprocess.Popen(plant_argv, stdin=to_plant_r, stdout=from_plant_w)
@@ -93,7 +98,6 @@ def run(args: Any, period_s: float, watchdog_ms: int, cpu: int | None) -> int:
             os.close(fd)
         if args.rt:
             _realtime(crig.pid, args.rt_priority, cpu)
-            _realtime(plant.pid, max(1, args.rt_priority - 1), cpu)
 
         def forward(signum: int, frame: FrameType | None) -> None:
             with contextlib.suppress(ProcessLookupError):

@@ -12,8 +12,10 @@ comes back.
   * `on_message(msg, t_ns, now_ns)`: a Control is executed and answered (GetVersion from a
     host of another major is refused with VERSION_MISMATCH and one line on `log`); a
     CoilCommand goes to the state machine (armed, fresh, within the limit: obeyed) and its
-    round trip is recorded, from the send of the SensorFrame it answers to its arrival, for
-    the first command answering each frame.
+    round trip is timed, from the send of the SensorFrame it answers to its arrival, for
+    the first command answering each frame. A command the rig ignores because it is not
+    armed (a host between runs, a host still sending after a fault) is counted
+    (`commands_ignored`), not recorded: the rig may sit idle for as long as a user leaves it.
   * `out_of_range_at`: from that frame on, the sensor reads beyond its range (a drill: the
     frame goes out saturated with its valid bit clear, as SPEC §1 says).
   * `refused(n, t_ns)`: n frames the port's decoder refused (BAD_STREAM counts them).
@@ -21,14 +23,15 @@ comes back.
     Estop, a fault or the watchdog ends it), `set_session` tells the port's decoder, so only
     that session's CoilCommands pass its CRC.
   * `record`: what was sent (per frame: seq, rig time, wire position, status) and what came
-    in (per command: arrival, answers_seq, voltages, enable, obeyed, round trip), for the
-    rig's `--log`; `summary()` for its `--json`.
+    in (per command the rig did not ignore: arrival, answers_seq, voltages, enable, obeyed,
+    round trip), for the rig's `--log`: two fixed-size rings (`rowring.RowRing`, the newest
+    rows; a `--log` writer takes every row out as it comes); `summary()` for its `--json`.
 """
 
 from __future__ import annotations
 
 import math
-from array import array
+import struct
 from collections import Counter
 from collections.abc import Callable
 from typing import Any
@@ -36,6 +39,9 @@ from typing import Any
 import numpy as np
 
 from maglev_hil.rig.model import Rig
+from maglev_hil.rig.record import DEFAULT_CAPACITY
+from maglev_hil.rig.rowring import RowRing
+from maglev_hil.transport.base import LinkStats
 from maglev_hil.transport.codec import (
     CoilCommand,
     Control,
@@ -52,22 +58,34 @@ _OPCODES = frozenset(int(o) for o in Opcode)
 _NO_SEND = -1
 
 
-def _q() -> array:
-    return array("q")
+#: Per frame: seq, rig time [ns], the wire's position code, status bits (-1: not sent).
+TX_DTYPE = np.dtype([("seq", "<i8"), ("t_ns", "<i8"), ("pos", "<i8"), ("status", "<i8")])
+#: Per command: arrival [rig ns], answers_seq, upper/lower [mV], enable, obeyed, round trip
+#: [ns] (-1: not the first command answering its frame).
+RX_DTYPE = np.dtype([("t_ns", "<i8"), ("answers", "<i8"), ("upper_mv", "<i8"),
+                     ("lower_mv", "<i8"), ("enable", "<i8"), ("obeyed", "<i8"),
+                     ("rtt_ns", "<i8")])
 
 
 class EndpointRecord:
-    """Per-frame and per-command columns (growable arrays; the rig process is not the
-    control process, and appends are amortised O(1))."""
+    """What went out (`tx`, a row per frame) and came in (`rx`, a row per command not
+    ignored), each a fixed-size ring of the newest `capacity` rows."""
 
-    def __init__(self) -> None:
-        self.tx_seq, self.tx_t_ns, self.tx_pos, self.tx_status = _q(), _q(), _q(), _q()
-        self.rx_t_ns, self.rx_answers, self.rx_upper_mv, self.rx_lower_mv = _q(), _q(), _q(), _q()
-        self.rx_enable, self.rx_obeyed, self.rx_rtt_ns = _q(), _q(), _q()
+    def __init__(self, capacity: int = DEFAULT_CAPACITY) -> None:
+        self.tx = RowRing(struct.Struct("<4q"), TX_DTYPE, capacity)
+        self.rx = RowRing(struct.Struct("<7q"), RX_DTYPE, capacity)
+
+    def rings(self) -> dict[str, RowRing]:
+        """The rings by their columns' prefix in the rig's --log (tx_seq, rx_t_ns, ...)."""
+        return {"tx": self.tx, "rx": self.rx}
 
     def arrays(self) -> dict[str, np.ndarray]:
-        return {name: np.frombuffer(col, np.int64).copy() if len(col) else np.zeros(0, np.int64)
-                for name, col in vars(self).items()}
+        """The rows held, a column each (tx_seq, ..., rx_rtt_ns)."""
+        out = {}
+        for prefix, ring in self.rings().items():
+            rows = ring.window()
+            out.update({f"{prefix}_{name}": rows[name].copy() for name in ring.dtype.names or ()})
+        return out
 
 
 class RigEndpoint:
@@ -75,13 +93,14 @@ class RigEndpoint:
 
     log: where one-line notices go (a refused handshake), default: nowhere.
     errors: the refusal counts of the rig's decoders (reported in Status pages 1 and 2).
+    capacity: rows each of the record's rings holds.
     """
 
     def __init__(self, rig: Rig, codec: RigCodec | None = None,
                  log: Callable[[str], None] | None = None,
                  errors: Counter[Reason] | None = None,
                  set_session: Callable[[int], None] | None = None,
-                 out_of_range_at: int = -1) -> None:
+                 out_of_range_at: int = -1, capacity: int = DEFAULT_CAPACITY) -> None:
         self.rig = rig
         self.out_of_range_at = out_of_range_at if out_of_range_at >= 0 else 1 << 62
         self.codec = codec if codec is not None else RigCodec()
@@ -89,7 +108,7 @@ class RigEndpoint:
         self.errors: Counter[Reason] = errors if errors is not None else Counter()
         self.set_session = set_session or (lambda session: None)
         self._session = 0
-        self.record = EndpointRecord()
+        self.record = EndpointRecord(capacity)
         self.sent_ns = [0] * 256  # monotonic send time of the frame of each seq mod 256
         self.answered = bytearray(256)  # a command answering that frame has come
         self._last_state = (int(rig.sm.state), rig.sm.faults)
@@ -97,9 +116,10 @@ class RigEndpoint:
         self.frames_sent = 0
         self.commands = 0
         self.commands_obeyed = 0
+        self.commands_ignored = 0  # not armed: counted, not recorded
         self.controls: Counter[str] = Counter()
         self.refused_versions = 0
-        self.rtt_ns: list[int] = []
+        self.rtt = LinkStats()  # for its preallocated round-trip histogram only
 
     # -- cycles ---------------------------------------------------------------------------
     def tick(self, t_ns: int) -> list[Message]:
@@ -111,19 +131,13 @@ class RigEndpoint:
         if t_ns >= self._next_status_ns:
             out.extend(codec.status_pages(rig.sm, self.errors))
             self._next_status_ns = t_ns + STATUS_PERIOD_NS
-        rec = self.record
+        tx = self.record.tx
         if f is None:
-            rec.tx_seq.append(rig.frames - 1)
-            rec.tx_t_ns.append(t_ns)
-            rec.tx_pos.append(0)
-            rec.tx_status.append(_NO_SEND)
+            tx.append(rig.frames - 1, t_ns, 0, _NO_SEND)
             return out
         x1 = f.x1_m if f.seq < self.out_of_range_at else math.inf  # the sensor's range ends
         frame = codec.sensor_frame(f.seq, f.t_us, x1, f.status)
-        rec.tx_seq.append(f.seq)
-        rec.tx_t_ns.append(t_ns)
-        rec.tx_pos.append(codec.position_code(frame))
-        rec.tx_status.append(frame.status)
+        tx.append(f.seq, t_ns, codec.position_code(frame), frame.status)
         self.answered[f.seq & 0xFF] = 0
         self.sent_ns[f.seq & 0xFF] = 0  # until `sent` says it left
         out.append(frame)
@@ -176,15 +190,12 @@ class RigEndpoint:
         if not self.answered[s] and self.sent_ns[s]:
             self.answered[s] = 1
             rtt = now_ns - self.sent_ns[s]
-            self.rtt_ns.append(rtt)
-        rec = self.record
-        rec.rx_t_ns.append(t_ns)
-        rec.rx_answers.append(s)
-        rec.rx_upper_mv.append(cmd.upper_mv)
-        rec.rx_lower_mv.append(cmd.lower_mv)
-        rec.rx_enable.append(int(cmd.enable))
-        rec.rx_obeyed.append(int(obeyed))
-        rec.rx_rtt_ns.append(rtt)
+            self.rtt.add_rtt(rtt)
+        if not obeyed and self.rig.sm.last_command == "ignored":
+            self.commands_ignored += 1
+            return
+        self.record.rx.append(t_ns, s, cmd.upper_mv, cmd.lower_mv, int(cmd.enable),
+                              int(obeyed), rtt)
 
     def _control(self, req: Control, t_ns: int) -> list[Message]:
         rig, codec = self.rig, self.codec
@@ -215,20 +226,21 @@ class RigEndpoint:
     # -- reporting -------------------------------------------------------------------------
     def summary(self) -> dict[str, Any]:
         """The link as the rig saw it."""
-        rtt = np.asarray(self.rtt_ns, np.float64) / 1e3
+        rtt = self.rtt
         return {
             "protocol": version_line(self.codec.major, self.codec.minor),
             "frames_sent": self.frames_sent,
             "commands": self.commands,
             "commands_obeyed": self.commands_obeyed,
+            "commands_ignored": self.commands_ignored,
             "controls": dict(self.controls),
             "refused_versions": self.refused_versions,
             "session": self.rig.sm.session,
             "stale_commands": self.rig.sm.stale_commands,
             "unsupported": self.rig.sm.unsupported,
             "bad_frames": {r.name.lower(): n for r, n in self.errors.items() if n},
-            "rtt_us": {"p50": float(np.percentile(rtt, 50)) if rtt.size else None,
-                       "p99": float(np.percentile(rtt, 99)) if rtt.size else None,
-                       "max": float(rtt.max()) if rtt.size else None,
-                       "n": int(rtt.size)},
+            # to the microsecond (the histogram's upper bin edges), as the host's link stats
+            "rtt_us": {"p50": rtt.rtt_percentile_us(0.5), "p99": rtt.rtt_percentile_us(0.99),
+                       "max": rtt.rtt_max_ns / 1e3 if rtt.rtt_count else None,
+                       "n": rtt.rtt_count},
         }

@@ -86,7 +86,7 @@ class Rig:
     """One rig: plant, support, driver, sensor, state machine, injections, record.
 
     inject: {kind: frame} (`injections.parse_injections`); host-side kinds are ignored.
-    capacity: record rows preallocated (the record doubles when full).
+    capacity: record rows held (a ring: the newest rows, never grown; `record.RigRecord`).
     overvoltage_v: the firmware's limit (an enabled command beyond it latches OVERVOLTAGE;
     None: no check, the driver clamps); boot_epoch: this boot's epoch (SPEC §5).
     """
@@ -292,9 +292,8 @@ class Rig:
         faults = sm.faults
         rec = self.record
         i = rec.n
-        if i == rec.capacity:
-            rec.reserve()
-        pack_row(rec.buf, i * ROW_SIZE, t_ns, k, self.x1, self.x2, self.u, state, faults)
+        pack_row(rec.buf, i % rec.capacity * ROW_SIZE, t_ns, k, self.x1, self.x2, self.u,
+                 state, faults)
         rec.n = i + 1
         if inj and k >= self._silence_at:
             return None

@@ -11,7 +11,10 @@ steps of at most `SUBSTEP_S`) from x0, resting on the support at min(x0, 0), the
 clamped to the driver's bounds, the seeded sensor. Each sample writes a record row as the
 Python rig does (t_ns, frame, x1, x2, upper_v, state, faults), so the same assertions read
 both rigs' records. Ends at end of input; then the record (`rig_*` arrays, .npz) if a path
-was given.
+was given. The record is the Python rig's fixed-size ring: with a path, a writer thread
+takes every row out as it comes (`rig.logwriter`), so memory stays bounded however long the
+C rig runs, and the plant never stalls on a growing buffer. `--rt-priority`/`--cpu`: the
+plant puts itself at SCHED_FIFO on that CPU first, so the writer inherits both.
 """
 
 from __future__ import annotations
@@ -19,15 +22,15 @@ from __future__ import annotations
 import argparse
 import contextlib
 import math
+import os
 import signal
 import struct
 import sys
 from pathlib import Path
 
-import numpy as np
-
 from maglev_hil.config import DEFAULT_PLANT, load_plant
 from maglev_hil.plant import advance
+from maglev_hil.rig.logwriter import LogWriter
 from maglev_hil.rig.model import SUBSTEP_S
 from maglev_hil.rig.record import RigRecord
 from maglev_hil.sensor import SimulatedSensor
@@ -96,14 +99,25 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--noise-std", type=float, default=None)
     p.add_argument("--log", type=Path, default=None)
+    p.add_argument("--rt-priority", type=int, default=None)
+    p.add_argument("--cpu", type=int, default=None)
     args = p.parse_args(argv)
+    if args.rt_priority is not None:
+        with contextlib.suppress(AttributeError, OSError, ValueError):
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(args.rt_priority))
+    if args.cpu is not None:
+        with contextlib.suppress(AttributeError, OSError, ValueError):
+            os.sched_setaffinity(0, {args.cpu})
     for sig in (signal.SIGINT, signal.SIGTERM):  # the C rig ends the run: end of input
         signal.signal(sig, signal.SIG_IGN)
     plant = PipePlant(args.plant, args.seed, args.noise_std)
-    with contextlib.suppress(BrokenPipeError):  # the C rig is gone: the record stays
-        serve(plant, sys.stdin.buffer, sys.stdout.buffer)
-    if args.log is not None:
-        np.savez(args.log, **{f"rig_{k}": v for k, v in plant.record.arrays().items()})
+    writer = None if args.log is None else LogWriter(args.log, {"rig": plant.record}).start()
+    try:
+        with contextlib.suppress(BrokenPipeError):  # the C rig is gone: the record stays
+            serve(plant, sys.stdin.buffer, sys.stdout.buffer)
+    finally:
+        if writer is not None:
+            writer.finish()
     return 0
 
 

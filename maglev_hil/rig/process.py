@@ -12,10 +12,12 @@ stalls, while this process may lose its CPU on a shared machine. A cycle found a
 more late therefore pauses the whole emulated rig (plant, firmware, clock) for the whole
 periods it lost: rig time resumes where it stopped, the host sees a pause in the frames
 (which its sensor timeout judges), and the rig's watchdog never trips for a stall of its
-own. Stalls are counted (`stalls`, `stalled_ms`).
+own. Stalls are counted (`stalls`, `stalled_ms`, the longest: `max_stall_ms`).
 
-One thread, no allocation worth mentioning per cycle beyond the model's and the codec's.
-`stop()` (a signal handler may call it) ends the loop after the current step.
+One thread, no allocation worth mentioning per cycle beyond the model's and the codec's, and
+no buffer that grows (the records are fixed-size rings; a `--log` writer thread, not this
+loop, takes their rows out). `stop()` (a signal handler may call it) ends the loop after the
+current step.
 """
 
 from __future__ import annotations
@@ -42,6 +44,7 @@ class LoopStats:
     stalls: int = 0  # times the process found a cycle a period or more late
     stalled_ns: int = 0  # the rig time those stalls paused
     stall_at_ms: list[float] = field(default_factory=list)  # rig time of the first 32
+    max_stall_ns: int = 0  # the longest: how late the cycle it found was
     late_ticks: int = 0  # ticks sent more than a quarter period after their deadline
     max_tick_lateness_ns: int = 0
     messages_in: int = 0
@@ -90,6 +93,8 @@ class RigLoop:
                     end += shift if end != NEVER else 0
                     st.stalls += 1
                     st.stalled_ns += shift
+                    if late > st.max_stall_ns:
+                        st.max_stall_ns = late
                     if len(st.stall_at_ms) < 32:
                         st.stall_at_ms.append((due - t0) / 1e6)
                     late = now - due
@@ -150,7 +155,7 @@ class RigLoop:
     def summary(self) -> dict[str, Any]:
         st = self.stats
         return {"cycles": st.cycles, "stalls": st.stalls, "stalled_ms": st.stalled_ns / 1e6,
-                "stall_at_ms": list(st.stall_at_ms),
+                "stall_at_ms": list(st.stall_at_ms), "max_stall_ms": st.max_stall_ns / 1e6,
                 "late_ticks": st.late_ticks,
                 "max_tick_lateness_us": st.max_tick_lateness_ns / 1e3,
                 "messages_in": st.messages_in}

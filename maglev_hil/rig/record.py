@@ -2,9 +2,11 @@
 
 One row per rig cycle: every frame the rig sampled (sent, or silenced by an injection), and
 every cycle the rig ran on its own between two frames (while the host stalled). The rows
-live in one preallocated buffer, written a row at a time by one packed store, and viewed as
-a numpy structured array; the buffer doubles when full (never on a run that fits the
-capacity given).
+live in a fixed-size ring (`rowring.RowRing`), written a row at a time by one packed store
+and never grown or copied inside the rig's loop: it holds the newest `capacity` rows and
+counts the ones it no longer holds (`dropped`). A run of known length preallocates the whole
+run (the virtual transport); a rig process that runs open-ended keeps every row by taking
+them out to its `--log` file as they come (`rig.logwriter`).
 """
 
 from __future__ import annotations
@@ -12,6 +14,8 @@ from __future__ import annotations
 import struct
 
 import numpy as np
+
+from maglev_hil.rig.rowring import RowRing
 
 #: The row layout. t_ns: rig time [ns]; frame: the frame's seq, -1 for a cycle without a
 #: frame; x1_m, x2_m: the true state; upper_v: the voltage on the upper coil at that instant
@@ -21,6 +25,7 @@ DTYPE = np.dtype([("t_ns", "<i8"), ("frame", "<i8"), ("x1_m", "<f8"), ("x2_m", "
                   ("upper_v", "<f8"), ("state", "u1"), ("faults", "u1")])
 COLUMNS: tuple[str, ...] = DTYPE.names or ()
 _ROW = struct.Struct("<qqdddBB")
+#: Rows held by default: 16 s at 1 kHz (688 kB).
 DEFAULT_CAPACITY = 1 << 14
 
 
@@ -29,50 +34,26 @@ ROW_SIZE = _ROW.size
 pack_row = _ROW.pack_into
 
 
-class RigRecord:
-    """Rows appended by `append` (or, on a hot path, `pack_row` into `buf` at row `n`, after
-    `reserve`); `rows` views the rows so far, `arrays()` copies them."""
+class RigRecord(RowRing):
+    """Rows appended by `append` (or, on a hot path, `pack_row` into `buf` at offset
+    `(n % capacity) * ROW_SIZE`, then `n += 1`); `rows` and `arrays()` copy the rows held."""
 
     def __init__(self, capacity: int = DEFAULT_CAPACITY) -> None:
-        if capacity < 1:
-            raise ValueError(f"capacity must be >= 1, got {capacity}")
-        self.capacity = capacity
-        self.n = 0
-        self.buf = bytearray(ROW_SIZE * capacity)
-
-    def __len__(self) -> int:
-        return self.n
-
-    def append(self, t_ns: int, frame: int, x1: float, x2: float, upper_v: float, state: int,
-               faults: int) -> None:
-        i = self.n
-        if i == self.capacity:
-            self.reserve()
-        pack_row(self.buf, i * ROW_SIZE, t_ns, frame, x1, x2, upper_v, state, faults)
-        self.n = i + 1
-
-    def reserve(self) -> None:
-        """Room for at least one more row: doubles the buffer when it is full."""
-        if self.n < self.capacity:
-            return
-        buf = bytearray(2 * len(self.buf))
-        buf[: len(self.buf)] = self.buf
-        self.buf = buf
-        self.capacity *= 2
+        super().__init__(_ROW, DTYPE, capacity)
 
     @property
     def rows(self) -> np.ndarray:
-        """The rows so far (a view: valid until the record next grows)."""
-        return np.frombuffer(self.buf, DTYPE, self.n)
+        """The rows held, oldest first (a copy)."""
+        return self.window()
 
     def arrays(self) -> dict[str, np.ndarray]:
-        """A copy of the rows so far, by column."""
-        rows = self.rows
+        """A copy of the rows held, by column."""
+        rows = self.window()
         return {name: rows[name].copy() for name in COLUMNS}
 
     def __getitem__(self, name: str) -> np.ndarray:
-        """One column of the rows so far (a copy)."""
-        return self.rows[name].copy()
+        """One column of the rows held (a copy)."""
+        return self.window()[name].copy()
 
 
 assert DTYPE.itemsize == ROW_SIZE

@@ -20,6 +20,9 @@ read and compute time delay every command as on a rig. Either way the plant is i
 the next read, never in the write.
 
 `rig` is the rig model: its record, state machine and summary are the rig's side of a run.
+Its record is a fixed-size ring (`rig.record`), never grown inside the loop: `record_rows`
+preallocates it for the run (`from_args` sizes it from `--duration`, with room for the rig's
+cycles past the loop's end), so it holds every row of the run.
 """
 
 from __future__ import annotations
@@ -35,6 +38,7 @@ from maglev_hil.argtypes import bounded_int, non_negative_float
 from maglev_hil.config import PlantConfig, load_rig_plant
 from maglev_hil.plant import DEFAULT_SUBSTEPS
 from maglev_hil.rig import Rig, parse_injections
+from maglev_hil.rig.record import DEFAULT_CAPACITY
 from maglev_hil.transport.base import (
     PROTOCOL_VERSION,
     DriveCommand,
@@ -46,6 +50,8 @@ from maglev_hil.transport.base import (
 )
 
 _NAN = math.nan
+#: Record rows beyond the run's slots: the rig's cycles while the run shuts down (16 s at 1 kHz).
+RECORD_MARGIN_ROWS = 1 << 14
 
 
 def watchdog_ms_for(period_s: float) -> int:
@@ -57,7 +63,8 @@ class VirtualTransport(Transport):
     """The default virtual rig: a `Rig` read and written in-process.
 
     inject: {kind: frame} (`maglev_hil.rig.parse_injections`; host-side kinds are ignored);
-    watchdog_ms: the rig's watchdog, default `watchdog_ms_for(period_s)`.
+    watchdog_ms: the rig's watchdog, default `watchdog_ms_for(period_s)`; record_rows: the
+    rig's record capacity (default `record.DEFAULT_CAPACITY`: a window of the newest rows).
     """
 
     name = "virtual"
@@ -65,7 +72,8 @@ class VirtualTransport(Transport):
     def __init__(self, plant: PlantConfig, period_s: float = 1e-3, seed: int = 0,
                  noise_std_m: float | None = None, free_run: bool = False,
                  inject: dict[str, int] | None = None, model_latency: bool = False,
-                 watchdog_ms: int | None = None, rig_plant: PlantConfig | None = None) -> None:
+                 watchdog_ms: int | None = None, rig_plant: PlantConfig | None = None,
+                 record_rows: int = DEFAULT_CAPACITY) -> None:
         super().__init__()
         if not period_s > 0.0:
             raise ValueError(f"period_s must be positive, got {period_s}")
@@ -79,7 +87,7 @@ class VirtualTransport(Transport):
         self.rig = Rig(self.rig_plant, period_s=period_s, seed=seed, noise_std_m=noise_std_m,
                        inject=self.inject,
                        watchdog_ms=watchdog_ms_for(period_s) if watchdog_ms is None
-                       else watchdog_ms)
+                       else watchdog_ms, capacity=record_rows)
         self._step, self._sample, self._command = self.rig.step, self.rig.sample, self.rig.command
         self.watchdog_s = self.rig.sm.watchdog_ms * 1e-3
         self._t0_ns = 0  # host monotonic time of rig time 0 (real time); 0: not started
@@ -119,9 +127,10 @@ class VirtualTransport(Transport):
             raise ValueError("the virtual transport needs a plant config")
         rig_file = getattr(args, "rig_plant", None)
         rig_plant = None if rig_file is None else load_rig_plant(rig_file)  # ConfigError: exit 2
+        run_rows = round(args.duration / period_s) if getattr(args, "duration", None) else 0
         return cls(plant, period_s, args.seed, args.noise_std, args.free_run,
                    parse_injections(inject), args.model_latency, args.rig_watchdog_ms,
-                   rig_plant=rig_plant)
+                   rig_plant=rig_plant, record_rows=run_rows + RECORD_MARGIN_ROWS)
 
     @classmethod
     def from_options(cls, opts: TransportOptions) -> VirtualTransport:
