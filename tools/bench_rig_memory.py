@@ -136,16 +136,20 @@ def _drive(port: str, seconds: float, safety: Path) -> list[dict[str, Any]]:
 
 
 def _log_check(path: Path, rig: dict[str, Any]) -> dict[str, Any]:
-    """Rows in the rig's --log file against the rows it counted, and whether the rig's
-    cycles are all there in order (rig time strictly increasing)."""
+    """Rows in the rig's --log file against the rows it counted, and whether every frame is
+    there in order (tx_seq 0, 1, 2, ...). `rig_time_reversals`: cycle rows whose rig time
+    is not after the previous row's (for information: a message the rig process handles
+    late, across one of its own stalls, can run the model's cycles ahead of the frame that
+    follows; see README)."""
     with np.load(path) as d:
-        t = d["rig_t_ns"]
         rows = {p: int(d[f"{p}_{c}"].size) for p, c in (("rig", "t_ns"), ("tx", "seq"),
                                                         ("rx", "t_ns"))}
-        ordered = bool(np.all(np.diff(t) > 0))
+        frames_in_order = bool(np.array_equal(d["tx_seq"], np.arange(rows["tx"])))
+        reversals = int(np.sum(np.diff(d["rig_t_ns"]) <= 0))
     counted = rig.get("record", {}).get("rows", {})
     return {"rows": rows, "counted": counted, "all_rows": rows == counted,
-            "in_order": ordered, "file_mb": path.stat().st_size / 1e6}
+            "in_order": frames_in_order, "rig_time_reversals": reversals,
+            "file_mb": path.stat().st_size / 1e6}
 
 
 def side(name: str, minutes: float, sample_s: float, warmup_s: float, tmp: Path,
