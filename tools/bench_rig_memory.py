@@ -13,16 +13,24 @@ lateness, and with `--log` the rows in the file against the rows the rig counted
 
 Shared-machine settings, as tools/bench_link.py: the rig's watchdog 250 ms (asked for by the
 host, `--watchdog-ms 250`) and a host sensor timeout of 200 cycles, so a stall of this
-machine costs frames, not the run. A host run that still ends early (a stall that threw the
-disc, a timeout) is started again for the time left; the runs and the armed time are counted.
+machine costs frames, not the run. The rig's disc is, by default, too heavy for its coil to
+lift (the packaged plant with m_kg 1000: it rests on its support while the host's controller
+drives the coil at its bound), so that a stall of a shared machine cannot throw it and end
+the host's run: the rig stays armed, obeying a command every cycle, for the whole time, and
+its work per cycle is the same (the plant integrated, the frame sent, the command obeyed,
+the rows recorded). `--levitate` runs the packaged plant instead (the disc levitates; a
+stall that throws it ends the host's run). A host run that ends early is started again for
+the time left; the runs and the armed time are counted.
 
-    python tools/bench_rig_memory.py [--minutes 10] [--sample-s 5] [--sides log,nolog] [--json]
+    python tools/bench_rig_memory.py [--minutes 10] [--sample-s 5] [--sides log,nolog]
+                                     [--levitate] [--json]
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import re
 import signal
 import subprocess
 import sys
@@ -33,6 +41,8 @@ from pathlib import Path
 from typing import Any, NoReturn
 
 import numpy as np
+
+from maglev_hil.config import DEFAULT_PLANT
 
 PY = sys.executable
 SIDES = ("log", "nolog")
@@ -152,11 +162,22 @@ def _log_check(path: Path, rig: dict[str, Any]) -> dict[str, Any]:
             "file_mb": path.stat().st_size / 1e6}
 
 
+def heavy_plant(path: Path) -> Path:
+    """The packaged plant with a disc its coil cannot lift (1000 kg: at 10 V the coil's
+    acceleration is ~2 m/s^2 against g), written to `path`."""
+    text = DEFAULT_PLANT.read_text(encoding="utf-8")
+    heavy = re.sub(r"(?m)^(\s*m_kg:\s*)[0-9.eE+-]+", r"\g<1>1000.0", text, count=1)
+    if heavy == text:
+        raise SystemExit(f"bench_rig_memory: no m_kg in {DEFAULT_PLANT}")
+    path.write_text(heavy, encoding="utf-8")
+    return path
+
+
 def side(name: str, minutes: float, sample_s: float, warmup_s: float, tmp: Path,
-         safety: Path) -> dict[str, Any]:
+         safety: Path, plant: Path) -> dict[str, Any]:
     """One side: the rig (with --log or without) driven for `minutes`; its figures."""
     log = tmp / f"rig-{name}.npz"
-    argv = [PY, "-m", "maglev_hil", "rig", "--pty", *WATCHDOG, "--json"]
+    argv = [PY, "-m", "maglev_hil", "rig", "--pty", *WATCHDOG, "--plant", str(plant), "--json"]
     if name == "log":
         argv += ["--log", str(log)]
     err_path = tmp / f"rig-{name}.stderr"
@@ -233,6 +254,8 @@ def main(argv: list[str] | None = None) -> int:
                    help="the start sample: this long after the host's first start (default: 10)")
     p.add_argument("--sides", type=_sides, default=list(SIDES),
                    help="comma-separated, from log,nolog (default: both)")
+    p.add_argument("--levitate", action="store_true",
+                   help="the packaged plant (default: a disc too heavy to lift, see above)")
     p.add_argument("--json", action="store_true", help="one JSON object on stdout")
     args = p.parse_args(argv)
     if args.warmup_s >= args.minutes * 60.0:
@@ -240,10 +263,11 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         safety = Path(tmp) / "bench_safety.yaml"
         safety.write_text(SAFETY)
-        rows = [side(s, args.minutes, args.sample_s, args.warmup_s, Path(tmp), safety)
+        plant = DEFAULT_PLANT if args.levitate else heavy_plant(Path(tmp) / "heavy.yaml")
+        rows = [side(s, args.minutes, args.sample_s, args.warmup_s, Path(tmp), safety, plant)
                 for s in args.sides]
     if args.json:
-        print(json.dumps({"rows": rows}))
+        print(json.dumps({"plant": "levitating" if args.levitate else "heavy", "rows": rows}))
     else:
         print(table(rows))
     return 0
