@@ -14,7 +14,6 @@ import subprocess
 import sys
 import threading
 import time
-from pathlib import Path
 
 import numpy as np
 import psutil
@@ -72,7 +71,7 @@ def _wait_for(cond, deadline_s: float, what: str) -> None:  # noqa: ANN001
         time.sleep(0.01)
 
 
-def _kill_host_mid_run(tmp_path: Path, extra: list[str]) -> tuple[float, StderrWatch]:
+def _kill_host_mid_run(extra: list[str]) -> tuple[float, StderrWatch]:
     """Start the main job for 30 s, wait until its logging process has drained 1000 rows,
     SIGKILL the control process; how long the logging process took to exit after it."""
     host = subprocess.Popen([PY, "-m", "maglev_hil", "--transport", "virtual",
@@ -120,7 +119,7 @@ def _consecutive_from_0(rows: np.ndarray, at_least: int) -> None:
 def test_the_logging_process_exits_after_a_sigkill_of_the_control_process_leaving_its_log(
         tmp_path):
     log = tmp_path / "run.npz"
-    took, watch = _kill_host_mid_run(tmp_path, ["--log", str(log)])
+    took, watch = _kill_host_mid_run(["--log", str(log)])
     assert took < EXIT_WITHIN_S
     # every row the progress line had shown was drained, so it is in the file
     _consecutive_from_0(records.load(log), watch.cycles)
@@ -131,7 +130,7 @@ def test_the_same_with_a_recording_both_files_closed_and_readable(tmp_path):
     from maglev_hil.telemetry import reader
 
     log, rrd = tmp_path / "run.npz", tmp_path / "run.rrd"
-    took, watch = _kill_host_mid_run(tmp_path, ["--log", str(log), "--record", str(rrd)])
+    took, watch = _kill_host_mid_run(["--log", str(log), "--record", str(rrd)])
     assert took < EXIT_WITHIN_S
     rows = records.load(log)
     _consecutive_from_0(rows, watch.cycles)

@@ -36,14 +36,15 @@ pack_row = _ROW.pack_into
 
 class RigRecord(RowRing):
     """Rows appended by `append` (or, on a hot path, `pack_row` into `buf` at offset
-    `(n % capacity) * ROW_SIZE`, then `n += 1`); `rows` and `arrays()` copy the rows held."""
+    `(n % capacity) * ROW_SIZE`, then `n += 1`); `arrays()` and `[column]` copy the rows
+    held."""
 
     def __init__(self, capacity: int = DEFAULT_CAPACITY) -> None:
         super().__init__(_ROW, DTYPE, capacity)
 
     @property
     def rows(self) -> np.ndarray:
-        """The rows held, oldest first (a copy)."""
+        """The rows held, oldest first (`window`: a view until the ring comes round)."""
         return self.window()
 
     def arrays(self) -> dict[str, np.ndarray]:

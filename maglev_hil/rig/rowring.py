@@ -80,5 +80,9 @@ class RowRing:
         return first, data
 
     def window(self) -> np.ndarray:
-        """A copy of the rows held, oldest first, as a structured array."""
-        return np.frombuffer(self._copy(self.n - len(self), self.n), self.dtype).copy()
+        """The rows held, oldest first, as a structured array: a view of the
+        buffer while the ring has not come round (valid until the next append; a run of
+        known length, preallocated, is read without a copy), else a copy."""
+        if self.n <= self.capacity:
+            return np.frombuffer(self.buf, self.dtype, self.n)
+        return np.frombuffer(self._copy(self.n - self.capacity, self.n), self.dtype)
