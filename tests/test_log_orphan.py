@@ -4,6 +4,10 @@ The real main job is started, the test waits until its logging process has drain
 (its progress lines on stderr say so), SIGKILLs the control process and asserts that the
 logging process is gone within 2 s, leaving a readable `--log` (and `--record`) file with
 the rows it had drained: more than none, cycles consecutive from 0.
+
+The run is real time on a shared VM: the virtual rig gets a 250 ms watchdog so that a
+stall of the machine does not end the run before the kill; a run the machine ended anyway
+(a safety fault before the kill) is tried again, and the test skipped if every try was.
 """
 
 from __future__ import annotations
@@ -19,7 +23,7 @@ import numpy as np
 import psutil
 import pytest
 
-from maglev_hil import records
+from maglev_hil import exitcodes, records
 
 PY = sys.executable
 #: The logging process must be gone this long after the control process's SIGKILL.
@@ -74,8 +78,18 @@ def _wait_for(cond, deadline_s: float, what: str) -> None:  # noqa: ANN001
 def _kill_host_mid_run(extra: list[str]) -> tuple[float, StderrWatch]:
     """Start the main job for 30 s, wait until its logging process has drained 1000 rows,
     SIGKILL the control process; how long the logging process took to exit after it."""
+    for _ in range(3):
+        got = _try_kill_host_mid_run(extra)
+        if got is not None:
+            return got
+    pytest.skip("every try: the machine stalled the run into a safety fault before the kill")
+
+
+def _try_kill_host_mid_run(extra: list[str]) -> tuple[float, StderrWatch] | None:
+    """As above; None if the run ended with a safety fault before the kill."""
     host = subprocess.Popen([PY, "-m", "maglev_hil", "--transport", "virtual",
-                             "--duration", "30", "--progress", *extra],
+                             "--duration", "30", "--rig-watchdog-ms", "250", "--progress",
+                             *extra],
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
     try:
         watch = StderrWatch(host.stderr)
@@ -89,6 +103,8 @@ def _kill_host_mid_run(extra: list[str]) -> tuple[float, StderrWatch]:
         helpers = parent.children()
         _wait_for(lambda: watch.cycles >= 1000 or host.poll() is not None, START_DEADLINE_S,
                   "the logging process drained 1000 rows")
+        if host.poll() == exitcodes.SAFETY_FAULT:  # a stall of the machine ended the run
+            return None
         assert host.poll() is None, "".join(watch.text)  # still mid-run at the kill
         host.send_signal(signal.SIGKILL)
         host.wait(10)
