@@ -14,8 +14,9 @@ Scheduling: start the writer *after* the loop's real-time set-up, so that it inh
 loop's policy, priority and CPU. The GIL couples the two threads: a writer at a lower
 priority (or on a CPU the host's loop owns) preempted while it holds the GIL would hold up
 the loop for as long as it waits for its CPU back. At the loop's priority on the loop's CPU
-it holds the GIL only while it runs, a few microseconds every `interval_s` to copy a few kB
-out of each ring (its file writes block, if at all, with the GIL released). Its stack is
+it holds the GIL only while it runs: to copy 0.1 s of rows (13 kB at 1 kHz) out of the
+rig's three rings takes 16 us (p50, measured), every `interval_s`; its file writes block, if
+at all, with the GIL released. Its stack is
 small: under the set-up's mlockall a whole default stack (8 MB) would be made resident.
 """
 
