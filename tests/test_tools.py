@@ -62,6 +62,13 @@ def test_bench_protocol_bad_options(args):
     _assert_one_line_exit_2(_tool("bench_protocol.py", *args))
 
 
+@pytest.mark.parametrize("args", [["--minutes", "0"], ["--minutes", "nan"],
+                                  ["--sides", "both"], ["--sides", ""],
+                                  ["--minutes", "0.1", "--warmup-s", "6"]])
+def test_bench_rig_memory_bad_options(args):
+    _assert_one_line_exit_2(_tool("bench_rig_memory.py", *args))
+
+
 def test_gen_vectors_out_in_missing_directory():
     _assert_one_line_exit_2(_tool("gen_vectors.py", "--out", "/nonexistent/x"))
 
