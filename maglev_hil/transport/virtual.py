@@ -30,6 +30,9 @@ read and compute time delay every command as on a rig. Either way the plant is i
 the next read, never in the write.
 
 `rig` is the rig model: its record, state machine and summary are the rig's side of a run.
+Its record is a fixed-size ring (`rig.record`), never grown inside the loop: `record_rows`
+preallocates it for the run (`from_args` sizes it from `--duration`, with room for the rig's
+cycles past the loop's end), so it holds every row of the run.
 """
 
 from __future__ import annotations
@@ -45,6 +48,7 @@ from maglev_hil.argtypes import bounded_int, config_file, config_help, non_negat
 from maglev_hil.config import PlantConfig, load_rig_plant
 from maglev_hil.plant import DEFAULT_SUBSTEPS
 from maglev_hil.rig import Rig, parse_injections
+from maglev_hil.rig.record import DEFAULT_CAPACITY
 from maglev_hil.rig.state import NEVER
 from maglev_hil.transport.base import (
     PROTOCOL_VERSION,
@@ -58,6 +62,8 @@ from maglev_hil.transport.base import (
 )
 
 _NAN = math.nan
+#: Record rows beyond the run's slots: the rig's cycles while the run shuts down (16 s at 1 kHz).
+RECORD_MARGIN_ROWS = 1 << 14
 
 
 #: What the virtual rig's watchdog does past its timeout (module docstring).
@@ -75,7 +81,8 @@ class VirtualTransport(Transport):
     inject: {kind: frame} (`maglev_hil.rig.parse_injections`; host-side kinds are ignored);
     watchdog_ms: the rig's watchdog, default `watchdog_ms_for(period_s)`; watchdog:
     "observe" (count host stalls past it, the default) or "enforce" (act as the firmware);
-    drill_at: with "observe", the frame from which it acts (a host-stall drill).
+    drill_at: with "observe", the frame from which it acts (a host-stall drill); record_rows:
+    the rig's record capacity (default `record.DEFAULT_CAPACITY`: a window of the newest rows).
     """
 
     name = "virtual"
@@ -84,7 +91,8 @@ class VirtualTransport(Transport):
                  noise_std_m: float | None = None, free_run: bool = False,
                  inject: dict[str, int] | None = None, model_latency: bool = False,
                  watchdog_ms: int | None = None, rig_plant: PlantConfig | None = None,
-                 watchdog: str = "observe", drill_at: int | None = None) -> None:
+                 watchdog: str = "observe", drill_at: int | None = None,
+                 record_rows: int = DEFAULT_CAPACITY) -> None:
         super().__init__()
         if not period_s > 0.0:
             raise ValueError(f"period_s must be positive, got {period_s}")
@@ -103,7 +111,7 @@ class VirtualTransport(Transport):
                        watchdog_ms=watchdog_ms_for(period_s) if watchdog_ms is None
                        else watchdog_ms,
                        watchdog_acts_from=0 if watchdog == "enforce" else (
-                           NEVER if drill_at is None else drill_at))
+                           NEVER if drill_at is None else drill_at), capacity=record_rows)
         self._step, self._sample, self._command = self.rig.step, self.rig.sample, self.rig.command
         self.watchdog_s = self.rig.sm.watchdog_ms * 1e-3
         self._t0_ns = 0  # host monotonic time of rig time 0 (real time); 0: not started
@@ -154,9 +162,11 @@ class VirtualTransport(Transport):
         rig_plant = None if rig_file is None else load_rig_plant(rig_file)  # ConfigError: exit 2
         # a host-stall drill tests the firmware's watchdog: it acts from the drill's frame
         drill_at = parse_injections(getattr(args, "inject", ()) or ()).get("host-stall")
+        run_rows = round(args.duration / period_s) if getattr(args, "duration", None) else 0
         return cls(plant, period_s, args.seed, args.noise_std, args.free_run,
                    parse_injections(inject), args.model_latency, args.rig_watchdog_ms,
-                   rig_plant=rig_plant, watchdog=args.rig_watchdog, drill_at=drill_at)
+                   rig_plant=rig_plant, watchdog=args.rig_watchdog, drill_at=drill_at,
+                   record_rows=run_rows + RECORD_MARGIN_ROWS)
 
     @classmethod
     def from_options(cls, opts: TransportOptions) -> VirtualTransport:
