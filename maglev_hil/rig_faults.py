@@ -34,8 +34,14 @@ def describe(bits: int, *, silence_s: float | None = None,
         if not bits & bit:
             continue
         if bit is Fault.WATCHDOG and silence_s is not None and watchdog_s is not None:
-            what = (f"rig watchdog tripped: the host was silent for {silence_s * 1e3:.1f} ms "
-                    f"(> {watchdog_s * 1e3:g} ms)")
+            if silence_s > watchdog_s:
+                what = (f"rig watchdog tripped: the host was silent for "
+                        f"{silence_s * 1e3:.1f} ms (> {watchdog_s * 1e3:g} ms)")
+            else:  # the host kept writing: what it wrote did not reach the rig in time
+                what = (f"rig watchdog tripped although the host was silent for no more than "
+                        f"{silence_s * 1e3:.1f} ms of its {watchdog_s * 1e3:g} ms: its "
+                        f"commands did not reach the rig in time (the link delayed or lost "
+                        f"them)")
         if bit is Fault.WATCHDOG:
             what += "; see docs/realtime.md"
         parts.append(what)

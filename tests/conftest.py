@@ -1,8 +1,11 @@
-"""Shared fixtures: the shipped configs."""
+"""Shared fixtures: the shipped configs, and a rig whose disc rests on its support."""
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pytest
+import yaml
 
 from maglev_hil.config import CONFIG_DIR, DEFAULT_PLANT, load_controller, load_plant
 
@@ -17,3 +20,18 @@ def plant_cfg():
 @pytest.fixture(scope="session")
 def controllers():
     return {n: load_controller(CONFIG_DIR / "controllers" / f"{n}.yaml") for n in GAIN_SETS}
+
+
+@pytest.fixture(scope="session")
+def resting_rig_plant(tmp_path_factory) -> Path:
+    """The packaged plant with a disc too heavy for its coil (1000 kg): it rests on its
+    support whatever the host commands. A rig process with this plant (`maglev-hil rig
+    --plant`) is for tests of what the link does (frames, refusals, drills, the watchdog, a
+    second host): a stall of the shared machine cannot throw such a disc out of the
+    envelope, so the test asserts its behaviour every time. The host keeps the packaged
+    model; its controller saturates, which the supervisor allows."""
+    d = yaml.safe_load(DEFAULT_PLANT.read_text())
+    d["model"]["m_kg"] = 1000.0
+    path = tmp_path_factory.mktemp("resting") / "resting.yaml"
+    path.write_text(yaml.safe_dump(d))
+    return path

@@ -5,9 +5,12 @@ mapping), each in its own process, as it would a rig (issue 9's must-shows).
 Function apart from timing: these tests are about what the link does, not how fast, so every
 run uses the timing a shared machine needs: the host asks the rig for a 250 ms watchdog and
 uses the packaged `shared-machine` safety file (a 200-cycle sensor timeout inside it, frames
-up to 100 ms old still used). A stall of the machine then costs frames, never the run, and
-each test asserts its behaviour every time. How well the loop regulates over the wire and
-how fast the link is are figures of tools/bench_link.py.
+up to 100 ms old still used). A stall of the machine then costs frames, never the link. The
+tests of the link alone give the rig a disc that rests on its support (`resting_rig_plant`),
+which a stall cannot throw out of the envelope either; the ones that need the loop to hold
+the disc (10 s over the pty and slcan, a stuck sensor) levitate the packaged one. How well
+the loop regulates over the wire and how fast the link is are figures of
+tools/bench_link.py.
 """
 
 from __future__ import annotations
@@ -143,9 +146,11 @@ def _aligned(hlog: Path, rlog: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray
     return y, np.where(j >= 0, tx_y[np.maximum(j, 0)], np.nan), j >= 0
 
 
-def test_dropped_and_corrupted_frames_are_counted_and_never_reach_the_controller(tmp_path):
+def test_dropped_and_corrupted_frames_are_counted_and_never_reach_the_controller(
+        tmp_path, resting_rig_plant):
     proc, out, rig, hlog, rlog = _run_pair(
-        ["--pty", "--drop", "0.05", "--corrupt", "0.01", "--fault-seed", "7"],
+        ["--pty", "--plant", str(resting_rig_plant), "--drop", "0.05", "--corrupt", "0.01",
+         "--fault-seed", "7"],
         ["--duration", "4", *SHARED], "serial", tmp_path)
     assert proc.returncode == 0, proc.stderr  # the run completes
     link, faults = out["link"], rig["link"]["faults"]
@@ -159,9 +164,10 @@ def test_dropped_and_corrupted_frames_are_counted_and_never_reach_the_controller
     assert matched.all() and np.array_equal(saw, sent)  # no corrupted value got through
 
 
-def test_a_host_killed_mid_run_gets_both_coils_cut_within_the_rigs_watchdog(tmp_path):
+def test_a_host_killed_mid_run_gets_both_coils_cut_within_the_rigs_watchdog(
+        tmp_path, resting_rig_plant):
     rlog = tmp_path / "rig.npz"
-    with rig_process(["--pty"], log=rlog) as rp:
+    with rig_process(["--pty", "--plant", str(resting_rig_plant)], log=rlog) as rp:
         host = subprocess.Popen([PY, "-m", "maglev_hil", *host_argv("serial", rp.paths[0]),
                                  "--duration", "30", "--progress", *SHARED],
                                 stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
@@ -182,11 +188,11 @@ def test_a_host_killed_mid_run_gets_both_coils_cut_within_the_rigs_watchdog(tmp_
     assert np.all(r["rig_faults"][after] & int(Fault.WATCHDOG))
 
 
-def test_a_rig_killed_mid_run_is_seen_and_the_host_exits_4(tmp_path):
+def test_a_rig_killed_mid_run_is_seen_and_the_host_exits_4(tmp_path, resting_rig_plant):
     """The port hangs up: the host sees it at its next read, writes the safe command and
     exits 4 with one line."""
     hlog = tmp_path / "host.npz"
-    with rig_process(["--pty", "--kill-at", "3500"]) as rp:
+    with rig_process(["--pty", "--plant", str(resting_rig_plant), "--kill-at", "3500"]) as rp:
         proc, out = run_host([*host_argv("serial", rp.paths[0]), "--duration", "10",
                               *SHARED, "--log", str(hlog)])
         rp.proc.wait(10)
@@ -205,10 +211,11 @@ def test_a_rig_killed_mid_run_is_seen_and_the_host_exits_4(tmp_path):
     assert not h["enable"][final[0]] and h["u_cmd_v"][final[0]] == 0.0  # the safe command
 
 
-def test_a_silent_rig_is_a_sensor_timeout_within_its_cycles(tmp_path):
+def test_a_silent_rig_is_a_sensor_timeout_within_its_cycles(tmp_path, resting_rig_plant):
     """The rig alive, its link silent for 1 s (a cable cut on the rig's side): a sensor
     timeout after the safety file's 200 cycles, exit 3."""
-    proc, out, rig, hlog, _ = _run_pair(["--pty", "--silent", "1000@3000"],
+    proc, out, rig, hlog, _ = _run_pair(["--pty", "--plant", str(resting_rig_plant),
+                                         "--silent", "1000@3000"],
                                         ["--duration", "10", *SHARED], "serial", tmp_path)
     assert proc.returncode == exitcodes.SAFETY_FAULT, proc.stderr
     fault = out["safety"]["faults"][0]
@@ -248,9 +255,13 @@ def test_the_rigs_drills_count_from_the_arm_not_from_its_start():
     (["--out-of-range", "3000"], "sensor_range"),
     (["--inject", "stuck@3000"], "sensor_stuck"),
 ])
-def test_a_sensor_fault_at_the_rig_is_the_hosts_fault(tmp_path, rig_args, kind):
-    proc, out, _, hlog, _ = _run_pair(["--pty", *rig_args], ["--duration", "10", *SHARED],
-                                      "serial", tmp_path)
+def test_a_sensor_fault_at_the_rig_is_the_hosts_fault(tmp_path, rig_args, kind,
+                                                     resting_rig_plant):
+    """Out of range: on a resting disc (the reading is the rig's drill). Stuck: on the
+    levitating one, since the host calls a sensor stuck only while its drive moves."""
+    plant = ["--plant", str(resting_rig_plant)] if kind == "sensor_range" else []
+    proc, out, _, hlog, _ = _run_pair(["--pty", *plant, *rig_args],
+                                      ["--duration", "10", *SHARED], "serial", tmp_path)
     assert proc.returncode == exitcodes.SAFETY_FAULT, proc.stderr
     assert out["safety"]["faults"][0]["kind"] == kind
     assert out["diverged"] is (kind == "sensor_range")
@@ -261,11 +272,12 @@ def test_a_sensor_fault_at_the_rig_is_the_hosts_fault(tmp_path, rig_args, kind):
         assert 2.90 <= h["t_s"][at] - h["t_s"][used[0]] <= 3.00
 
 
-def test_a_latched_rig_fault_refuses_the_run_until_cleared(tmp_path):
+def test_a_latched_rig_fault_refuses_the_run_until_cleared(tmp_path, resting_rig_plant):
     """A rig faulted before any host came (`--inject rig-fault@50`): the host names the
     fault and exits 4 without arming; with --clear-fault it names it, clears it, arms and
     runs (docs/rig.md)."""
-    with rig_process(["--pty", "--inject", "rig-fault@50"]) as rp:
+    with rig_process(["--pty", "--plant", str(resting_rig_plant), "--inject",
+                      "rig-fault@50"]) as rp:
         time.sleep(0.2)  # the rig passes its 50th frame
         refused, _ = run_host([*host_argv("serial", rp.paths[0]), "--duration", "1", *SHARED])
         cleared, out = run_host([*host_argv("serial", rp.paths[0]), "--duration", "1",
@@ -311,10 +323,12 @@ def _first_and_second(kind: str, rig_args: list[str], n_paths: int
     return done, rig, second, json.loads(out)
 
 
-def test_a_second_host_is_refused_arm_on_a_shared_bus_and_the_first_run_goes_on():
+def test_a_second_host_is_refused_arm_on_a_shared_bus_and_the_first_run_goes_on(
+        resting_rig_plant):
     """Two hosts on one emulated CAN bus (two slcan adapters): the second is refused at Arm
     by the rig (another session runs); the first completes without a fault."""
-    first, rig, second, out = _first_and_second("can", ["--slcan-pty", "--hosts", "2"], 2)
+    first, rig, second, out = _first_and_second(
+        "can", ["--slcan-pty", "--hosts", "2", "--plant", str(resting_rig_plant)], 2)
     assert first.returncode == 0, first.stderr
     assert second.returncode == exitcodes.TRANSPORT_ERROR, second.stderr
     assert len(error_lines(second.stderr)) == 1
@@ -324,8 +338,9 @@ def test_a_second_host_is_refused_arm_on_a_shared_bus_and_the_first_run_goes_on(
     assert rig["rig"]["watchdog_trips"] == 0
 
 
-def test_a_second_host_on_a_serial_port_is_refused_at_open():
-    first, rig, second, out = _first_and_second("serial", ["--pty"], 1)
+def test_a_second_host_on_a_serial_port_is_refused_at_open(resting_rig_plant):
+    first, rig, second, out = _first_and_second(
+        "serial", ["--pty", "--plant", str(resting_rig_plant)], 1)
     assert first.returncode == 0, first.stderr
     lines = error_lines(second.stderr)
     assert second.returncode == exitcodes.TRANSPORT_ERROR and len(lines) == 1

@@ -57,6 +57,9 @@ def test_every_rig_fault_bit_has_words_and_the_watchdog_the_hosts_silence():
     line = rig_faults.describe(0x01, silence_s=6.23e-3, watchdog_s=5e-3)
     assert line == ("rig watchdog tripped: the host was silent for 6.2 ms (> 5 ms); see "
                     "docs/realtime.md (fault code 0x01)")
+    kept_writing = rig_faults.describe(0x01, silence_s=1.2e-3, watchdog_s=0.25)
+    assert kept_writing.startswith("rig watchdog tripped although the host was silent for no "
+                                   "more than 1.2 ms of its 250 ms: its commands did not reach")
     both = rig_faults.describe(0x18)
     assert "overvoltage" in both and "bad stream" in both and both.endswith("(fault code 0x18)")
     assert rig_faults.describe(0).startswith("rig reports FAULTED with no fault bit set")
