@@ -227,6 +227,8 @@ class ControlLoop:
         self.seq = 0  # the newest sample's sequence number (the command answers it)
         self.t_s = 0.0  # the newest sample's rig time
         self.est_slot = -1  # the slot of the last sample the estimator was updated with
+        self.est_us = 0  # and its rig time [us]
+        self.rate_per_us = 1e-6 / period_s  # periods per microsecond of rig time
         self.link_error: TransportError | None = None  # the link failed mid-run
 
     def request_stop(self, reason: str = "signal") -> None:
@@ -256,10 +258,16 @@ class ControlLoop:
             u = sup.limit(self.u_applied, dt_s, k, t_s)
             # a sample that tripped a fault was acted on; a stale one was not
             return y, nan, nan, nan, u, FLAG_FRAME if sup.fault is not None else 0
-        # the periods since the last estimate: more than one after skipped slots or
-        # missing / stale samples (the plant ran on meanwhile)
-        x1h, x2h = self.estimator.update(y, self.u_applied, slot - self.est_slot)
+        # the periods since the last estimate, by the rig's clock (the samples' timestamps):
+        # more than one after skipped slots or missing / stale samples (the plant ran on
+        # meanwhile). Not by slots: a late wake-up takes its sample late in its slot, so
+        # slots would tell the estimator 1 period for 13 and then 14 for the next 1.
+        us = sample.rig_time_us
+        steps = (slot - self.est_slot if self.est_slot < 0
+                 else max(1, round((us - self.est_us) * self.rate_per_us)))
+        x1h, x2h = self.estimator.update(y, self.u_applied, steps)
         self.est_slot = slot
+        self.est_us = us
         if not self.drive:
             return y, x1h, x2h, nan, 0.0, FLAG_FRAME
         u_ctrl = self.controller.update(x1h, x2h)

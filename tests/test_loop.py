@@ -338,6 +338,46 @@ def test_a_stale_frame_is_logged_as_not_used(plant_cfg):
     assert res.cycles + res.skipped_cycles == 200
 
 
+def test_the_estimator_is_told_the_periods_of_rig_time_not_of_slots(plant_cfg):
+    """Real time: a wake-up 12 ms late takes its sample 12 ms into its slot, and the next
+    cycle, after the skipped slots, samples 1 ms after it. The estimator is told 13 periods
+    and then 1 (the rig's clock), not 1 and then 13 (the slots), which threw the disc out of
+    the envelope when such wake-ups came during the transient."""
+    cc = load_controller(CONFIG_DIR / "controllers" / "ft_ppi_tuned.yaml")
+    tr = VirtualTransport(plant_cfg)
+    tr.open()
+    tr.arm()
+    mem = Rows()
+    est = _Recording(build_estimator(cc, plant_cfg))
+    sup = Supervisor(SafetyConfig(max_frame_age_s=0.05))
+    loop = ControlLoop(tr, est, build_controller(cc, plant_cfg, estimator=est.inner), sup, mem,
+                       1e-3, 100)
+    read, calls = tr.read, [0]
+
+    def late_read(deadline_ns: int, now_ns: int = 0):
+        calls[0] += 1
+        if calls[0] == 20:
+            time.sleep(0.012)  # the wake-up came late: the sample is taken now
+            now_ns = time.monotonic_ns()
+            deadline_ns = now_ns + 500_000
+        return read(deadline_ns, now_ns)
+
+    tr.read = late_read
+    loop.run()
+    tr.close()
+    rows = mem.array()[:-1]
+    used = rows[(rows["flags"] & FLAG_FRAME) != 0]
+    t_us = np.round(used["t_s"] * 1e6).astype(np.int64)
+    by_clock = np.maximum(1, np.round(np.diff(t_us) / 1000.0)).astype(int)
+    assert est.steps[1:] == by_clock.tolist()  # every estimate: the rig time since the last
+    # the 20th read's sample and the next one, as the estimator and the slots count them
+    is_used = (rows["flags"] & FLAG_FRAME) != 0
+    assert is_used[18:21].all()
+    late = int(is_used[:19].sum())  # its index among the estimates
+    assert est.steps[late] >= 12 and rows["slot"][19] - rows["slot"][18] == 1
+    assert est.steps[late + 1] <= 2 < rows["slot"][20] - rows["slot"][19]
+
+
 def test_a_stall_at_the_end_of_a_real_time_run_counts_only_its_slots(plant_cfg):
     """The last cycles stall past the end: the skips stop at n_slots, and the safe command
     is the next thing written."""
