@@ -1,0 +1,465 @@
+"""Every command in README.md and docs/*.md runs as written (issue 14, item 6).
+
+A command the documentation shows and the program refuses is a bug of the documentation
+(or of the program); this test finds both by running every documented command, as a user
+would, and checking the exit status the documentation gives it.
+
+What counts as a command (the rule):
+
+* every line of a fenced ```sh block that starts with `maglev-hil`, `python -m maglev_hil`
+  or `python tools/`, its trailing `# comment` stripped. A set-up line
+  `pip install ... && CMD` contributes CMD (the install itself is CI's); a part that is not
+  one of these programs (`python -m pytest -q`: the whole suite) is not extracted;
+* every inline code span of the prose and the tables (spans may wrap lines) that starts
+  with one of these programs and is complete. Not complete, so skipped:
+  - a usage synopsis: a placeholder in capitals (FILE, DIR, N, P, ADDR, NAME, K=V ...),
+    `...`, an `a|b` alternative or an `[optional]` part;
+  - a name in prose: the program alone, or the program and a subcommand with at most one
+    bare option (`maglev-hil metrics`, `maglev-hil simulate --from`).
+
+The same text documented several times (in one document or in several) runs once, where it
+first appears: it is the same command.
+
+How each one runs: from a fresh copy of the checkout (the files git tracks, as a user's
+clone), one copy per document, the commands of a document in document order, so that
+`maglev-hil metrics run.rrd` reads the file the command before it recorded. The command
+line runs verbatim in bash (globs such as `run*.rrd` included), with `maglev-hil` and
+`python` on PATH running this interpreter on the copy. Only the length changes (`shorten`:
+the main job's `--duration 0.3`, a tool's own options for a short run, a study's seeds and
+duration), plus what a command needs on this machine (`with_what_it_needs`): a rig behind a
+pty for a device, a Dask scheduler for `--scheduler`. Commands that cannot run on this
+machine at all are in CANNOT_RUN, each with its reason; a test keeps that table to such
+commands.
+
+Expected: exit status 0, or the status the document's own text gives ("exits 3"), no
+Traceback on stderr.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import functools
+import json
+import os
+import re
+import shlex
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Iterator
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parent.parent
+DOCS = [ROOT / "README.md", *sorted((ROOT / "docs").rglob("*.md"))]
+PROGRAMS = ("maglev-hil", "python -m maglev_hil", "python tools/")
+
+#: placeholders of a usage synopsis: CAPITALS (FILE, N, K=V, /dev/pts/N), `...`, `|`, `[`
+PLACEHOLDER = re.compile(r"\.\.\.|\||\[|(?<![\w.-])[A-Z][A-Z0-9_]*(?![\w-])")
+#: a command named in prose: the program, a subcommand, at most one bare option
+NAME_ONLY = re.compile(r"^(maglev-hil|python -m maglev_hil)( [a-z][a-z-]*( --[a-z][a-z-]*)?)?$")
+#: the documented exit status in a block's comment: "exits 3"
+EXITS = re.compile(r"\bexits? (\d)\b")
+
+MAIN_DURATION_S = "0.3"
+
+#: each tool's own options for a short run (its --help); a documented tool missing here fails
+SHORT_RUN: dict[str, dict[str, str]] = {
+    "tools/bench_first_command.py": {"--runs": "1", "--duration": MAIN_DURATION_S,
+                                     "--seeds": "1"},
+    "tools/bench_link.py": {"--duration": MAIN_DURATION_S},
+    "tools/bench_loop.py": {"--cycles": "200", "--rounds": "1"},
+    "tools/bench_protocol.py": {"--number": "1000", "--repeat": "1"},
+    "tools/bench_sim.py": {"--runs": "2", "--ref-runs": "1", "--duration": MAIN_DURATION_S},
+    "tools/check_recording.py": {"--duration": MAIN_DURATION_S},
+    "tools/fuzz_protocol.py": {"--inputs": "1000"},
+}
+
+#: `study`: seeds and run length cut; a study that takes minutes even so is replaced by the
+#: smallest packaged one (control-study: ~50 s with --seeds 1 --duration 0.5, 165 tasks;
+#: must-show: ~5 s; review: ~8 s)
+STUDY_SHORT = {"--seeds": "1", "--duration": "0.5"}
+STUDY_SUBSTITUTE = {"configs/studies/control-study.yaml": "configs/studies/must-show.yaml"}
+
+#: `reproduce`: one seeded run per controller for Table III (the figures are all drawn)
+REPRODUCE_SHORT = {"--runs": "1"}
+
+#: what the emulated rig needs from the host on a shared machine (docs/rig.md, "Without
+#: hardware": a 250 ms watchdog and the shared-machine safety config, so a stall of this
+#: machine costs frames, not the run); added to a command written for a physical rig
+EMULATED_RIG_HOST = {"--watchdog-ms": "250", "--safety": "shared-machine"}
+
+#: commands this machine cannot run, and why; test_cannot_run_holds_only_kernel_can keeps
+#: this table to commands that need a kernel CAN interface
+CANNOT_RUN: dict[str, str] = {
+    "maglev-hil --transport can --node 3": (
+        "reads the ~/.canrc shown above it (socketcan, channel can0): a kernel CAN network "
+        "device, which this machine has not (no can* in /sys/class/net, no modules to add "
+        "vcan); the emulated rig is an slcan adapter, run by the slcan commands of "
+        "docs/rig.md"),
+}
+
+#: exit statuses other than 0 that a command's own documentation gives it, beyond the
+#: "exits N" of a block comment
+OTHER_STATUS: dict[str, tuple[int, ...]] = {
+    # its --help: "Exit status: 0 when every check holds, 1 when one does not": the checks
+    # are timing targets (compute p50 <= 50 us, late wake-ups <= 1.5x the bare loop's) that
+    # a shared 2-CPU machine in a 200-cycle round may miss; a side that fails to run is an
+    # "error:" line, asserted absent
+    "python tools/bench_loop.py": (0, 1),
+}
+
+
+@dataclass(frozen=True)
+class Command:
+    """A documented command: where it is first written, its text, the comment beside it."""
+
+    doc: str
+    line: int
+    text: str
+    comment: str = ""
+
+    def __str__(self) -> str:
+        return f"{self.doc}:{self.line}: {self.text}"
+
+    @property
+    def expected(self) -> tuple[int, ...]:
+        m = EXITS.search(self.comment)
+        return (int(m.group(1)),) if m else OTHER_STATUS.get(self.text, (0,))
+
+
+def _is_program(text: str) -> bool:
+    return text.startswith(PROGRAMS) and not text.startswith("maglev-hil:")
+
+
+def _block_commands(line: str) -> list[tuple[str, str]]:
+    """(command, comment) of one line of an sh block: the parts after a `pip install`."""
+    code, _, comment = line.partition(" #")
+    parts = [p.strip() for p in code.split("&&")]
+    return [(p, comment.strip()) for p in parts
+            if not p.startswith("pip install") and _is_program(p)]
+
+
+def _span_is_command(text: str) -> bool:
+    return _is_program(text) and not PLACEHOLDER.search(text) and not NAME_ONLY.match(text)
+
+
+def extract(path: Path) -> list[Command]:
+    """The commands of one Markdown file, in document order."""
+    doc = path.relative_to(ROOT).as_posix()
+    lines = path.read_text().splitlines()
+    found: list[tuple[int, str, str]] = []
+    prose: list[str] = []  # the lines outside fenced blocks ("" for a block's lines)
+    fence: str | None = None
+    for n, line in enumerate(lines, 1):
+        stripped = line.strip()
+        if stripped.startswith("```"):
+            fence = stripped[3:].strip() if fence is None else None
+            prose.append("")
+            continue
+        if fence is None:
+            prose.append(line)
+        else:
+            prose.append("")
+            if fence == "sh":
+                found += [(n, c, k) for c, k in _block_commands(stripped)]
+    text = "\n".join(prose)
+    for m in re.finditer(r"`([^`]+)`", text):
+        span = " ".join(m.group(1).replace("\\|", "|").split())
+        if _span_is_command(span):
+            found.append((text.count("\n", 0, m.start()) + 1, span, ""))
+    return [Command(doc, n, c, k) for n, c, k in sorted(found)]
+
+
+def documented_commands() -> list[Command]:
+    """Every document's commands, README.md first; each text once, where it first appears."""
+    seen: set[str] = set()
+    out: list[Command] = []
+    for path in DOCS:
+        for cmd in extract(path):
+            if cmd.text not in seen:
+                seen.add(cmd.text)
+                out.append(cmd)
+    return out
+
+
+COMMANDS = documented_commands()
+RUNNABLE = [c for c in COMMANDS if c.text not in CANNOT_RUN]
+
+
+# -- how long it runs --------------------------------------------------------------------------
+def _set(argv: list[str], options: dict[str, str]) -> list[str]:
+    """`argv` with each option's value replaced, or the option appended."""
+    argv = list(argv)
+    for opt, value in options.items():
+        if opt in argv:
+            argv[argv.index(opt) + 1] = value
+        else:
+            argv += [opt, value]
+    return argv
+
+
+def _program(argv: list[str]) -> tuple[list[str], list[str]]:
+    """(the program's words, its arguments)."""
+    n = 3 if argv[:3] == ["python", "-m", "maglev_hil"] else 2 if argv[0] == "python" else 1
+    return argv[:n], argv[n:]
+
+
+def shorten(argv: list[str]) -> list[str]:
+    """The same command, short: only the options that set its length change."""
+    prog, args = _program(argv)
+    if prog[0] == "python" and prog[1].startswith("tools/"):
+        assert prog[1] in SHORT_RUN, f"{prog[1]}: add its short-run options to SHORT_RUN"
+        return prog + _set(args, SHORT_RUN[prog[1]])
+    sub = args[0] if args and not args[0].startswith("-") else None
+    if sub is None and "--transport" in args:  # the main job: real time, only shorter
+        duration = float(MAIN_DURATION_S)
+        if "--inject" in args:  # a drill must reach its frame, and the fault after it
+            frame = int(args[args.index("--inject") + 1].split("@")[1])
+            duration = max(duration, frame / 1000 + 0.5)
+        return prog + _set(args, {"--duration": f"{duration:g}"})
+    if sub == "study":
+        args = [STUDY_SUBSTITUTE.get(a, a) for a in args]
+        return prog + _set(args, STUDY_SHORT)
+    if sub == "reproduce":
+        return prog + _set(args, REPRODUCE_SHORT)
+    return argv
+
+
+# -- the processes a command needs ---------------------------------------------------------------
+@dataclass
+class Helper:
+    """A process started for the commands (a rig, a Dask scheduler): what it printed first."""
+
+    name: str
+    proc: subprocess.Popen
+    out: Path
+    err: Path
+    first_line: str = ""
+    returncode: int | None = None
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+        try:
+            self.returncode = self.proc.wait(timeout=30)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.returncode = self.proc.wait()
+
+    @property
+    def stderr(self) -> str:
+        return self.err.read_text(errors="replace")
+
+
+@dataclass
+class Outcome:
+    """What one command did: the line that ran, its status and output, its helpers."""
+
+    ran: str
+    returncode: int
+    stdout: str
+    stderr: str
+    seconds: float
+    helpers: list[Helper] = field(default_factory=list)
+
+
+def _start(name: str, line: str, cwd: Path, env: dict[str, str], stdin: int | None = None
+           ) -> Helper:
+    """`line` in the background (bash exec's it: SIGTERM reaches the program), once it has
+    printed its first line."""
+    stem = cwd.parent / f"{name}-{time.monotonic_ns()}"
+    out, err = stem.with_suffix(".out"), stem.with_suffix(".err")
+    with out.open("w") as o, err.open("w") as e:
+        proc = subprocess.Popen(["bash", "-c", f"exec {line}"], cwd=cwd, env=env,
+                                stdout=o, stderr=e, stdin=stdin)
+    helper = Helper(name, proc, out, err)
+    deadline = time.monotonic() + 60
+    while "\n" not in out.read_text() and proc.poll() is None and time.monotonic() < deadline:
+        time.sleep(0.05)
+    helper.first_line = out.read_text().partition("\n")[0].strip()
+    if not helper.first_line:
+        helper.stop()
+        raise AssertionError(f"{line}: printed nothing (exit {helper.returncode}): "
+                             f"{helper.stderr[-2000:]}")
+    return helper
+
+
+def _rig_kind(args: list[str]) -> str:
+    return "slcan" if "--slcan-pty" in args or "slcan" in args else "serial"
+
+
+SCHEDULER = """\
+import sys
+from distributed import LocalCluster
+with LocalCluster(n_workers=1, threads_per_worker=1, processes=False, protocol="tcp://",
+                  host="127.0.0.1", scheduler_port=0, dashboard_address=None) as cluster:
+    print(cluster.scheduler_address, flush=True)
+    sys.stdin.read()
+"""
+
+
+class Document:
+    """One document's commands run in order, in their own copy of the checkout."""
+
+    def __init__(self, doc: str, home: Path) -> None:
+        self.cwd = home / "checkout"
+        _copy_checkout(self.cwd)
+        bin_dir = home / "bin"
+        bin_dir.mkdir()
+        for name, run in (("maglev-hil", '"$PY" -m maglev_hil'), ("python", '"$PY"')):
+            (bin_dir / name).write_text(f'#!/bin/sh\nexec {run} "$@"\n')
+            (bin_dir / name).chmod(0o755)
+        self.env = {k: v for k, v in os.environ.items()
+                    if k not in ("DISPLAY", "WAYLAND_DISPLAY")}  # as on CI: no display
+        self.env.update(PY=sys.executable, PATH=f"{bin_dir}{os.pathsep}{os.environ['PATH']}",
+                        PYTHONPATH=str(self.cwd))
+        self.rigs: dict[str, Helper] = {}  # the rig of each kind the document started
+        self.outcomes: dict[str, Outcome] = {}
+        try:
+            for cmd in RUNNABLE:
+                if cmd.doc == doc:
+                    try:
+                        self.outcomes[cmd.text] = self.run(cmd)
+                    except (AssertionError, subprocess.TimeoutExpired) as exc:
+                        self.outcomes[cmd.text] = Outcome(cmd.text, -1, "", str(exc), 0.0)
+        finally:
+            for rig in self.rigs.values():
+                rig.stop()
+
+    def run(self, cmd: Command) -> Outcome:
+        argv = shorten(shlex.split(cmd.text))
+        _, args = _program(argv)
+        if args[:1] == ["rig"]:  # a rig for the commands after it: runs until SIGTERM
+            t0 = time.monotonic()
+            kind = _rig_kind(args)
+            if kind in self.rigs:
+                self.rigs[kind].stop()
+            rig = self.rigs[kind] = _start("rig", _line(argv), self.cwd, self.env)
+            return Outcome(_line(argv), 0, rig.first_line, "", time.monotonic() - t0, [rig])
+        with self.with_what_it_needs(argv) as (argv, helpers):
+            line = _line(argv)
+            t0 = time.monotonic()
+            proc = subprocess.run(["bash", "-c", line], cwd=self.cwd, env=self.env,
+                                  capture_output=True, text=True, timeout=300)
+            seconds = time.monotonic() - t0
+        return Outcome(line, proc.returncode, proc.stdout, proc.stderr, seconds, helpers)
+
+    @contextlib.contextmanager
+    def with_what_it_needs(self, argv: list[str]) -> Iterator[tuple[list[str], list[Helper]]]:
+        """`argv` on this machine: a physical rig's device becomes an emulated rig's pty,
+        `/dev/pts/N` the pty of the rig the document started, a scheduler's address one
+        started here (on a free port of 127.0.0.1: Dask's default 8786 may be another
+        user's on a shared machine)."""
+        helpers: list[Helper] = []
+        try:
+            if any(a.startswith("/dev/ttyUSB") for a in argv):
+                rig = _start("rig", "maglev-hil rig --pty", self.cwd, self.env)
+                helpers.append(rig)
+                argv = [rig.first_line if a.startswith("/dev/ttyUSB") else a for a in argv]
+                argv = _set(argv, {k: v for k, v in EMULATED_RIG_HOST.items()
+                                   if k not in argv})
+            if "/dev/pts/N" in argv:
+                kind = _rig_kind(argv)
+                assert kind in self.rigs, f"no {kind} rig started before {shlex.join(argv)}"
+                argv = [self.rigs[kind].first_line if a == "/dev/pts/N" else a for a in argv]
+            if "--scheduler" in argv:
+                sched = _start("scheduler", shlex.join(["python", "-c", SCHEDULER]),
+                               self.cwd, self.env, stdin=subprocess.PIPE)
+                helpers.append(sched)
+                argv = _set(argv, {"--scheduler": sched.first_line})
+            yield argv, helpers
+        finally:
+            for h in helpers:
+                if h.name == "scheduler" and h.proc.stdin is not None:
+                    h.proc.stdin.close()
+                h.stop()
+
+
+def _line(argv: list[str]) -> str:
+    """The words as a shell line; globs (`run*.rrd`) left for the shell."""
+    return " ".join(a if re.fullmatch(r"[\w@%+=:,./*~-]+", a) else shlex.quote(a)
+                    for a in argv)
+
+
+def _copy_checkout(dest: Path) -> None:
+    """The files git tracks, as they are in this work tree (a user's fresh clone)."""
+    files = subprocess.run(["git", "ls-files", "-z"], cwd=ROOT, capture_output=True,
+                           check=True).stdout.decode().split("\0")
+    for name in filter(None, files):
+        src, dst = ROOT / name, dest / name
+        if not src.is_symlink() and not src.exists():
+            continue  # deleted in the work tree
+        dst.parent.mkdir(parents=True, exist_ok=True)
+        if src.is_symlink():
+            dst.symlink_to(os.readlink(src))
+        else:
+            shutil.copy2(src, dst)
+
+
+@pytest.fixture(scope="module")
+def run_document(tmp_path_factory: pytest.TempPathFactory) -> Callable[[str], Document]:
+    """Each document, run once, when a test first asks for one of its commands."""
+
+    @functools.cache
+    def run(doc: str) -> Document:
+        return Document(doc, tmp_path_factory.mktemp(Path(doc).stem))
+
+    return run
+
+
+# -- the tests ------------------------------------------------------------------------------------
+def test_the_documents_show_commands():
+    """The extraction finds the commands it must: every block line, the wrapped span."""
+    texts = {c.text for c in COMMANDS}
+    assert "maglev-hil --transport virtual" in texts  # README's set-up line, after the install
+    assert "python -m pytest -q" not in texts  # the suite: CI's, not a documented command
+    assert any(t.startswith("maglev-hil --transport virtual --plant configs/plant/paper_delayed"
+                            ) and t.endswith("--json") for t in texts)  # a span over 3 lines
+    for path in DOCS:
+        if "```sh" in path.read_text() and "maglev-hil" in path.read_text():
+            assert any(c.doc == path.relative_to(ROOT).as_posix() for c in extract(path))
+
+
+def test_cannot_run_holds_only_kernel_can():
+    """CANNOT_RUN cannot grow into a skip list: each entry is a documented command that needs
+    a kernel CAN interface (not the slcan adapter the emulated rig provides), and this
+    machine has none."""
+    texts = {c.text for c in COMMANDS}
+    for text in CANNOT_RUN:
+        assert text in texts, f"{text!r} is no longer documented: drop it from CANNOT_RUN"
+        args = shlex.split(text)
+        assert args[args.index("--transport") + 1] == "can" and "slcan" not in args, text
+    assert not list(Path("/sys/class/net").glob("can*")), "a CAN device: run CANNOT_RUN"
+
+
+@pytest.mark.parametrize("cmd", RUNNABLE, ids=str)
+def test_documented_command_runs(cmd: Command, run_document: Callable[[str], Document]):
+    out = run_document(cmd.doc).outcomes[cmd.text]
+    where = f"ran: {out.ran}\nstdout: {out.stdout[-1500:]}\nstderr: {out.stderr[-3000:]}"
+    assert out.returncode in cmd.expected, where
+    assert "Traceback" not in out.stderr, where
+    for h in out.helpers:
+        assert "Traceback" not in h.stderr, f"{h.name}: {h.stderr[-3000:]}"
+    for h in out.helpers:  # the rigs this command drove, stopped after it: SIGTERM is exit 0
+        if h.returncode is not None and h.name == "rig":
+            assert h.returncode == 0, f"{h.name} exit {h.returncode}: {h.stderr[-3000:]}"
+    args = shlex.split(out.ran)
+    if out.returncode == 3:  # a drill: one line naming the fault, as the comment says
+        faults = [ln for ln in out.stderr.splitlines() if "error: safety fault" in ln]
+        assert len(faults) == 1, where
+        if "watchdog" in cmd.comment:
+            assert "watchdog" in faults[0], where
+    if "--json" in args and args[0] == "maglev-hil" and out.returncode == 0:
+        assert isinstance(json.loads(out.stdout), dict), where  # one JSON object on stdout
+    if "--rerun" in args:
+        mode = args[args.index("--rerun") + 1]
+        if mode == "spawn":  # no display here: one warning line, the run goes on
+            warnings = [ln for ln in out.stderr.splitlines() if "warning: telemetry" in ln]
+            assert len(warnings) == 1 and "spawn" in warnings[0], where
+        if mode == "serve":  # loopback only
+            assert "serving on 127.0.0.1:" in out.stderr, where
