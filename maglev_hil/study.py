@@ -20,8 +20,10 @@ PNG per sweep (matplotlib, imported only for the plots).
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
+import logging
 import math
 import sys
 from collections.abc import Callable, Mapping, Sequence
@@ -363,6 +365,13 @@ def _progress(total: int, enabled: bool):  # noqa: ANN202
     return tqdm(total=total, file=sys.stderr, unit="task", desc="study", dynamic_ncols=True)
 
 
+def _quiet_worker_shutdown() -> None:
+    """Run on each worker of a cluster of ours just before it closes: a worker's heartbeat
+    in flight while the scheduler drops its connection is logged by Dask as an ERROR with a
+    traceback (dask/distributed#7192), after a study that succeeded."""
+    logging.getLogger("distributed.worker").setLevel(logging.CRITICAL)
+
+
 def run_tasks(tasks: Sequence[Task], scheduler: str | None = None, workers: int = 0,
               progress: bool = True,
               on_done: Callable[[int, int], None] | None = None) -> dict[str, dict[str, Any]]:
@@ -401,6 +410,9 @@ def run_tasks(tasks: Sequence[Task], scheduler: str | None = None, workers: int 
     finally:
         if bar is not None:
             bar.close()
+        if cluster is not None:
+            with contextlib.suppress(Exception):  # only quieter: never in the way of close
+                client.run(_quiet_worker_shutdown)
         client.close()
         if cluster is not None:
             cluster.close()
