@@ -37,8 +37,8 @@ Traceback on stderr.
 
 from __future__ import annotations
 
+import concurrent.futures
 import contextlib
-import functools
 import json
 import os
 import re
@@ -47,7 +47,9 @@ import shutil
 import signal
 import subprocess
 import sys
+import threading
 import time
+import warnings
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -69,7 +71,12 @@ MAIN_DURATION_S = "0.3"
 
 #: each tool's own options for a short run (its --help); a documented tool missing here fails
 SHORT_RUN: dict[str, dict[str, str]] = {
-    "tools/bench_first_command.py": {"--runs": "1", "--duration": MAIN_DURATION_S,
+    # one run per watchdog mode, and no load of its own (--busy, --writers: the test does not
+    # load a shared machine on purpose); --need 0, since its verdict (how many observing runs
+    # a stall may end) measures this machine: the observing run's own status is the README
+    # main job's, tested by its own commands
+    "tools/bench_first_command.py": {"--runs": "1", "--need": "0", "--busy": "0",
+                                     "--writers": "0", "--duration": MAIN_DURATION_S,
                                      "--seeds": "1"},
     "tools/bench_link.py": {"--duration": MAIN_DURATION_S},
     "tools/bench_loop.py": {"--cycles": "200", "--rounds": "1"},
@@ -79,11 +86,15 @@ SHORT_RUN: dict[str, dict[str, str]] = {
     "tools/fuzz_protocol.py": {"--inputs": "1000"},
 }
 
-#: `study`: seeds and run length cut; a study that takes minutes even so is replaced by the
-#: smallest packaged one (control-study: ~50 s with --seeds 1 --duration 0.5, 165 tasks;
-#: must-show: ~5 s; review: ~8 s)
-STUDY_SHORT = {"--seeds": "1", "--duration": "0.5"}
-STUDY_SUBSTITUTE = {"configs/studies/control-study.yaml": "configs/studies/must-show.yaml"}
+#: `study`: seeds and run length cut (its own --seeds, --duration: 0.2 s covers the
+#: settling), and the study file replaced by the smallest packaged one, must-show (10
+#: tasks, ~3 s so), since the others cost their tasks' overhead whatever their size:
+#: control-study (165 tasks) ~50 s, review (88 tasks) ~9 s, even at --seeds 1 --duration
+#: 0.5; what these commands show (a file by path, --out, --workers, --scheduler) is the
+#: same with any study
+STUDY_SHORT = {"--seeds": "1", "--duration": "0.2"}
+STUDY_SUBSTITUTE = {f"configs/studies/{name}.yaml": "configs/studies/must-show.yaml"
+                    for name in ("control-study", "review")}
 
 #: `reproduce`: one seeded run per controller for Table III (the figures are all drawn)
 REPRODUCE_SHORT = {"--runs": "1"}
@@ -102,6 +113,14 @@ CANNOT_RUN: dict[str, str] = {
         "vcan); the emulated rig is an slcan adapter, run by the slcan commands of "
         "docs/rig.md"),
 }
+
+#: a closed-loop run in real time that a host stall ended (docs/realtime.md, "When the host
+#: stalls": a stall during the transient can take the disc out of the envelope, status 3,
+#: the envelope named) runs again, up to this many times in all; if every attempt met one,
+#: that documented outcome is what the command gave on this machine, and a warning says so.
+#: On this shared 2-CPU machine, with other engineers' runs beside it, 1 in 8 and at times
+#: most of the 0.3 s runs met one (stalls of 3-10 ms within the first 30 ms)
+STALL_ATTEMPTS = 3
 
 #: exit statuses other than 0 that a command's own documentation gives it, beyond the
 #: "exits N" of a block comment
@@ -243,6 +262,8 @@ class Helper:
     returncode: int | None = None
 
     def stop(self) -> None:
+        if self.proc.stdin is not None:
+            self.proc.stdin.close()  # the scheduler's signal to end
         if self.proc.poll() is None:
             self.proc.send_signal(signal.SIGTERM)
         try:
@@ -254,18 +275,6 @@ class Helper:
     @property
     def stderr(self) -> str:
         return self.err.read_text(errors="replace")
-
-
-@dataclass
-class Outcome:
-    """What one command did: the line that ran, its status and output, its helpers."""
-
-    ran: str
-    returncode: int
-    stdout: str
-    stderr: str
-    seconds: float
-    helpers: list[Helper] = field(default_factory=list)
 
 
 def _start(name: str, line: str, cwd: Path, env: dict[str, str], stdin: int | None = None
@@ -289,10 +298,6 @@ def _start(name: str, line: str, cwd: Path, env: dict[str, str], stdin: int | No
     return helper
 
 
-def _rig_kind(args: list[str]) -> str:
-    return "slcan" if "--slcan-pty" in args or "slcan" in args else "serial"
-
-
 SCHEDULER = """\
 import sys
 from distributed import LocalCluster
@@ -301,6 +306,52 @@ with LocalCluster(n_workers=1, threads_per_worker=1, processes=False, protocol="
     print(cluster.scheduler_address, flush=True)
     sys.stdin.read()
 """
+
+#: `--rerun serve` and `--rerun spawn` without a port take 127.0.0.1:9876: one at a time
+RERUN_DEFAULT_PORT = threading.Lock()
+
+
+def _rig_kind(args: list[str]) -> str:
+    return "slcan" if "--slcan-pty" in args or "slcan" in args else "serial"
+
+
+def _is_realtime_loop(argv: list[str]) -> bool:
+    """The main job closing its loop in real time (not --free-run, not a --dry-run)."""
+    _, args = _program(argv)
+    return "--transport" in args and not {"--free-run", "--dry-run", "--help"} & set(args)
+
+
+def _stall_fault(proc: subprocess.CompletedProcess) -> str | None:
+    """The fault line of a run that a host stall ended: exit 3, the envelope named, and the
+    run's own summary counting deadline misses."""
+    faults = [ln for ln in proc.stderr.splitlines() if "error: safety fault" in ln]
+    if proc.returncode != 3 or len(faults) != 1 or "outside the envelope" not in faults[0]:
+        return None
+    try:
+        misses = json.loads(proc.stdout)["timing"]["deadline_misses"]
+    except (ValueError, KeyError, TypeError):
+        m = re.search(r"deadline misses\s+(\d+)", proc.stdout)
+        misses = int(m.group(1)) if m else 0
+    return faults[0] if misses else None
+
+
+@dataclass
+class Outcome:
+    """What one command did: the line that ran, its status and output, its helpers, and the
+    fault lines of the attempts a host stall ended."""
+
+    ran: str
+    returncode: int
+    stdout: str
+    stderr: str
+    seconds: float
+    helpers: list[Helper] = field(default_factory=list)
+    stalls: list[str] = field(default_factory=list)
+
+    @property
+    def stall_ended(self) -> bool:
+        """Every attempt ended by a host stall: the last one too."""
+        return len(self.stalls) == STALL_ATTEMPTS
 
 
 class Document:
@@ -341,20 +392,29 @@ class Document:
                 self.rigs[kind].stop()
             rig = self.rigs[kind] = _start("rig", _line(argv), self.cwd, self.env)
             return Outcome(_line(argv), 0, rig.first_line, "", time.monotonic() - t0, [rig])
-        with self.with_what_it_needs(argv) as (argv, helpers):
-            line = _line(argv)
-            t0 = time.monotonic()
-            proc = subprocess.run(["bash", "-c", line], cwd=self.cwd, env=self.env,
-                                  capture_output=True, text=True, timeout=300)
-            seconds = time.monotonic() - t0
-        return Outcome(line, proc.returncode, proc.stdout, proc.stderr, seconds, helpers)
+        default_port = any(a in ("serve", "spawn") for a in args)  # --rerun MODE, no port
+        stalls: list[str] = []
+        with RERUN_DEFAULT_PORT if default_port else contextlib.nullcontext():
+            for _ in range(STALL_ATTEMPTS):
+                with self.with_what_it_needs(argv) as (ready, helpers):
+                    line = _line(ready)
+                    t0 = time.monotonic()
+                    proc = subprocess.run(["bash", "-c", line], cwd=self.cwd, env=self.env,
+                                          capture_output=True, text=True, timeout=300)
+                    seconds = time.monotonic() - t0
+                stall = _stall_fault(proc) if _is_realtime_loop(argv) else None
+                if stall is None:
+                    break
+                stalls.append(stall)
+        return Outcome(line, proc.returncode, proc.stdout, proc.stderr, seconds, helpers,
+                       stalls)
 
     @contextlib.contextmanager
     def with_what_it_needs(self, argv: list[str]) -> Iterator[tuple[list[str], list[Helper]]]:
         """`argv` on this machine: a physical rig's device becomes an emulated rig's pty,
         `/dev/pts/N` the pty of the rig the document started, a scheduler's address one
         started here (on a free port of 127.0.0.1: Dask's default 8786 may be another
-        user's on a shared machine)."""
+        user's on a shared machine). The helpers are stopped after the command."""
         helpers: list[Helper] = []
         try:
             if any(a.startswith("/dev/ttyUSB") for a in argv):
@@ -375,8 +435,6 @@ class Document:
             yield argv, helpers
         finally:
             for h in helpers:
-                if h.name == "scheduler" and h.proc.stdin is not None:
-                    h.proc.stdin.close()
                 h.stop()
 
 
@@ -401,28 +459,42 @@ def _copy_checkout(dest: Path) -> None:
             shutil.copy2(src, dst)
 
 
+#: README.md in one thread, the other documents in order in another: each thread's
+#: commands run one at a time, and the two threads together take about half as long
+STREAMS = (("README.md",), tuple(sorted({c.doc for c in RUNNABLE} - {"README.md"})))
+
+
 @pytest.fixture(scope="module")
-def run_document(tmp_path_factory: pytest.TempPathFactory) -> Callable[[str], Document]:
-    """Each document, run once, when a test first asks for one of its commands."""
+def run_document(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory
+                 ) -> Iterator[Callable[[str], Document]]:
+    """The documents of the selected tests, run once, the two streams side by side."""
+    wanted = {item.callspec.params["cmd"].doc for item in request.session.items
+              if isinstance(item, pytest.Function) and hasattr(item, "callspec")
+              and isinstance(item.callspec.params.get("cmd"), Command)}
+    homes = {doc: tmp_path_factory.mktemp(Path(doc).stem) for doc in sorted(wanted)}
 
-    @functools.cache
-    def run(doc: str) -> Document:
-        return Document(doc, tmp_path_factory.mktemp(Path(doc).stem))
+    def stream(docs: tuple[str, ...]) -> dict[str, Document]:
+        return {doc: Document(doc, homes[doc]) for doc in docs if doc in wanted}
 
-    return run
+    with concurrent.futures.ThreadPoolExecutor(len(STREAMS)) as pool:
+        futures = {doc: f for docs in STREAMS for f in [pool.submit(stream, docs)]
+                   for doc in docs}
+        yield lambda doc: futures[doc].result()[doc]
 
 
 # -- the tests ------------------------------------------------------------------------------------
 def test_the_documents_show_commands():
-    """The extraction finds the commands it must: every block line, the wrapped span."""
+    """The extraction finds the commands it must: a set-up line after its install, a span
+    wrapped over lines; and every document with an sh block of commands yields some."""
     texts = {c.text for c in COMMANDS}
-    assert "maglev-hil --transport virtual" in texts  # README's set-up line, after the install
+    assert "maglev-hil --transport virtual" in texts
     assert "python -m pytest -q" not in texts  # the suite: CI's, not a documented command
     assert any(t.startswith("maglev-hil --transport virtual --plant configs/plant/paper_delayed"
-                            ) and t.endswith("--json") for t in texts)  # a span over 3 lines
+                            ) and t.endswith("--json") for t in texts)
     for path in DOCS:
-        if "```sh" in path.read_text() and "maglev-hil" in path.read_text():
-            assert any(c.doc == path.relative_to(ROOT).as_posix() for c in extract(path))
+        if re.search(r"```sh\n(maglev-hil|python tools/)", path.read_text(), re.M):
+            assert extract(path), path
+    assert sorted(d for s in STREAMS for d in s) == sorted({c.doc for c in RUNNABLE})
 
 
 def test_cannot_run_holds_only_kernel_can():
@@ -440,26 +512,32 @@ def test_cannot_run_holds_only_kernel_can():
 @pytest.mark.parametrize("cmd", RUNNABLE, ids=str)
 def test_documented_command_runs(cmd: Command, run_document: Callable[[str], Document]):
     out = run_document(cmd.doc).outcomes[cmd.text]
-    where = f"ran: {out.ran}\nstdout: {out.stdout[-1500:]}\nstderr: {out.stderr[-3000:]}"
-    assert out.returncode in cmd.expected, where
+    where = (f"ran: {out.ran}\nstdout: {out.stdout[-1500:]}\nstderr: {out.stderr[-3000:]}"
+             + "".join(f"\nattempt ended by a host stall: {s}" for s in out.stalls))
     assert "Traceback" not in out.stderr, where
     for h in out.helpers:
         assert "Traceback" not in h.stderr, f"{h.name}: {h.stderr[-3000:]}"
-    for h in out.helpers:  # the rigs this command drove, stopped after it: SIGTERM is exit 0
-        if h.returncode is not None and h.name == "rig":
-            assert h.returncode == 0, f"{h.name} exit {h.returncode}: {h.stderr[-3000:]}"
+        if h.name == "rig":  # stopped after the commands it served: SIGTERM is exit 0
+            assert h.returncode == 0, f"rig exit {h.returncode}: {h.stderr[-3000:]}"
+    if out.stall_ended:  # the documented outcome of a host stall, every attempt
+        warnings.warn(f"{cmd}: each of {STALL_ATTEMPTS} runs was ended by a host stall of "
+                      f"this machine (exit 3, the envelope named): {out.stalls}", stacklevel=1)
+        return
+    assert out.returncode in cmd.expected, where
     args = shlex.split(out.ran)
     if out.returncode == 3:  # a drill: one line naming the fault, as the comment says
         faults = [ln for ln in out.stderr.splitlines() if "error: safety fault" in ln]
-        assert len(faults) == 1, where
+        assert len(faults) == 1 and "envelope" not in faults[0], where
         if "watchdog" in cmd.comment:
             assert "watchdog" in faults[0], where
+    if out.returncode != 0 and cmd.text in OTHER_STATUS:
+        assert "error:" not in out.stderr, where  # a verdict, not a failure to run
     if "--json" in args and args[0] == "maglev-hil" and out.returncode == 0:
         assert isinstance(json.loads(out.stdout), dict), where  # one JSON object on stdout
     if "--rerun" in args:
         mode = args[args.index("--rerun") + 1]
         if mode == "spawn":  # no display here: one warning line, the run goes on
-            warnings = [ln for ln in out.stderr.splitlines() if "warning: telemetry" in ln]
-            assert len(warnings) == 1 and "spawn" in warnings[0], where
+            warnings_ = [ln for ln in out.stderr.splitlines() if "warning: telemetry" in ln]
+            assert len(warnings_) == 1 and "spawn" in warnings_[0], where
         if mode == "serve":  # loopback only
             assert "serving on 127.0.0.1:" in out.stderr, where
