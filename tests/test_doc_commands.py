@@ -116,11 +116,14 @@ CANNOT_RUN: dict[str, str] = {
 
 #: a closed-loop run in real time that a host stall ended (docs/realtime.md, "When the host
 #: stalls": a stall during the transient can take the disc out of the envelope, status 3,
-#: the envelope named) runs again, up to this many times in all; if every attempt met one,
-#: that documented outcome is what the command gave on this machine, and a warning says so.
-#: On this shared 2-CPU machine, with other engineers' runs beside it, 1 in 8 and at times
-#: most of the 0.3 s runs met one (stalls of 3-10 ms within the first 30 ms)
+#: the envelope named; over a wire the first reading after the stall may be past the
+#: sensor's range, the README's other "diverged" fault) runs again, up to this many times
+#: in all; if every attempt met one, that documented outcome is what the command gave on
+#: this machine, and a warning says so. On this shared 2-CPU machine, with other engineers'
+#: runs beside it, 1 in 8 and at times most of the 0.3 s runs met one (stalls of 3-10 ms
+#: within the first 30 ms, over the pty more often than on the virtual rig)
 STALL_ATTEMPTS = 3
+DISC_OUT = re.compile(r"outside (the envelope|its range)")
 
 #: exit statuses other than 0 that a command's own documentation gives it, beyond the
 #: "exits N" of a block comment
@@ -322,10 +325,10 @@ def _is_realtime_loop(argv: list[str]) -> bool:
 
 
 def _stall_fault(proc: subprocess.CompletedProcess) -> str | None:
-    """The fault line of a run that a host stall ended: exit 3, the envelope named, and the
-    run's own summary counting deadline misses."""
+    """The fault line of a run that a host stall ended: exit 3, the disc out of the envelope
+    or the sensor's range, and the run's own summary counting deadline misses."""
     faults = [ln for ln in proc.stderr.splitlines() if "error: safety fault" in ln]
-    if proc.returncode != 3 or len(faults) != 1 or "outside the envelope" not in faults[0]:
+    if proc.returncode != 3 or len(faults) != 1 or not DISC_OUT.search(faults[0]):
         return None
     try:
         misses = json.loads(proc.stdout)["timing"]["deadline_misses"]
@@ -521,13 +524,13 @@ def test_documented_command_runs(cmd: Command, run_document: Callable[[str], Doc
             assert h.returncode == 0, f"rig exit {h.returncode}: {h.stderr[-3000:]}"
     if out.stall_ended:  # the documented outcome of a host stall, every attempt
         warnings.warn(f"{cmd}: each of {STALL_ATTEMPTS} runs was ended by a host stall of "
-                      f"this machine (exit 3, the envelope named): {out.stalls}", stacklevel=1)
+                      f"this machine (exit 3, the disc out): {out.stalls}", stacklevel=1)
         return
     assert out.returncode in cmd.expected, where
     args = shlex.split(out.ran)
     if out.returncode == 3:  # a drill: one line naming the fault, as the comment says
         faults = [ln for ln in out.stderr.splitlines() if "error: safety fault" in ln]
-        assert len(faults) == 1 and "envelope" not in faults[0], where
+        assert len(faults) == 1 and not DISC_OUT.search(faults[0]), where  # the drill's own
         if "watchdog" in cmd.comment:
             assert "watchdog" in faults[0], where
     if out.returncode != 0 and cmd.text in OTHER_STATUS:
