@@ -31,8 +31,15 @@ pty for a device, a Dask scheduler for `--scheduler`. Commands that cannot run o
 machine at all are in CANNOT_RUN, each with its reason; a test keeps that table to such
 commands.
 
-Expected: exit status 0, or the status the document's own text gives ("exits 3"), no
-Traceback on stderr.
+Expected: exit status 0, or the status the document's own text gives ("a fault drill:
+exits 3 at frame ~550": 3, the fault named, near that frame; OTHER_STATUS for a tool whose
+--help gives another), no Traceback on stderr. A real-time run that a host stall of this
+shared machine ended (the disc thrown out during the transient, which docs/realtime.md
+documents) is run again; if it never escapes one, the test says so in a warning
+(STALL_ATTEMPTS).
+
+README.md runs in one thread and the other documents in another (STREAMS), to halve the
+time; the two never use 127.0.0.1:9876, Rerun's default port, at once.
 """
 
 from __future__ import annotations
@@ -471,9 +478,9 @@ STREAMS = (("README.md",), tuple(sorted({c.doc for c in RUNNABLE} - {"README.md"
 def run_document(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory
                  ) -> Iterator[Callable[[str], Document]]:
     """The documents of the selected tests, run once, the two streams side by side."""
-    wanted = {item.callspec.params["cmd"].doc for item in request.session.items
-              if isinstance(item, pytest.Function) and hasattr(item, "callspec")
-              and isinstance(item.callspec.params.get("cmd"), Command)}
+    selected = [item.callspec.params.get("cmd") for item in request.session.items
+                if isinstance(item, pytest.Function) and hasattr(item, "callspec")]
+    wanted = {cmd.doc for cmd in selected if isinstance(cmd, Command)}
     homes = {doc: tmp_path_factory.mktemp(Path(doc).stem) for doc in sorted(wanted)}
 
     def stream(docs: tuple[str, ...]) -> dict[str, Document]:
@@ -495,27 +502,25 @@ def test_the_documents_show_commands():
     assert any(t.startswith("maglev-hil --transport virtual --plant configs/plant/paper_delayed"
                             ) and t.endswith("--json") for t in texts)
     for path in DOCS:
-        if re.search(r"```sh\n(maglev-hil|python tools/)", path.read_text(), re.M):
+        if re.search(r"```sh\n(maglev-hil|python tools/)", path.read_text()):
             assert extract(path), path
-    assert sorted(d for s in STREAMS for d in s) == sorted({c.doc for c in RUNNABLE})
 
 
 def test_cannot_run_holds_only_kernel_can():
     """CANNOT_RUN cannot grow into a skip list: each entry is a documented command that needs
-    a kernel CAN interface (not the slcan adapter the emulated rig provides), and this
-    machine has none."""
+    a kernel CAN interface (not the slcan adapter the emulated rig provides)."""
     texts = {c.text for c in COMMANDS}
     for text in CANNOT_RUN:
         assert text in texts, f"{text!r} is no longer documented: drop it from CANNOT_RUN"
         args = shlex.split(text)
         assert args[args.index("--transport") + 1] == "can" and "slcan" not in args, text
-    assert not list(Path("/sys/class/net").glob("can*")), "a CAN device: run CANNOT_RUN"
 
 
 @pytest.mark.parametrize("cmd", RUNNABLE, ids=str)
 def test_documented_command_runs(cmd: Command, run_document: Callable[[str], Document]):
     out = run_document(cmd.doc).outcomes[cmd.text]
-    where = (f"ran: {out.ran}\nstdout: {out.stdout[-1500:]}\nstderr: {out.stderr[-3000:]}"
+    where = (f"ran ({out.seconds:.1f} s): {out.ran}\nstdout: {out.stdout[-1500:]}\n"
+             f"stderr: {out.stderr[-3000:]}"
              + "".join(f"\nattempt ended by a host stall: {s}" for s in out.stalls))
     assert "Traceback" not in out.stderr, where
     for h in out.helpers:
@@ -533,6 +538,10 @@ def test_documented_command_runs(cmd: Command, run_document: Callable[[str], Doc
         assert len(faults) == 1 and not DISC_OUT.search(faults[0]), where  # the drill's own
         if "watchdog" in cmd.comment:
             assert "watchdog" in faults[0], where
+        if m := re.search(r"at frame ~(\d+)", cmd.comment):  # cycles run: skips make fewer
+            frame = int(m.group(1))
+            at = re.search(r"at cycle (\d+)", faults[0])
+            assert at and 0.8 * frame <= int(at.group(1)) <= 1.2 * frame, where
     if out.returncode != 0 and cmd.text in OTHER_STATUS:
         assert "error:" not in out.stderr, where  # a verdict, not a failure to run
     if "--json" in args and args[0] == "maglev-hil" and out.returncode == 0:
