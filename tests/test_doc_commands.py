@@ -33,10 +33,8 @@ commands.
 
 Expected: exit status 0, or the status the document's own text gives ("a fault drill:
 exits 3 at frame ~550": 3, the fault named, near that frame; OTHER_STATUS for a tool whose
---help gives another), no Traceback on stderr. A real-time run that a host stall of this
-shared machine ended (the disc thrown out during the transient, which docs/realtime.md
-documents) is run again; if it never escapes one, the test says so in a warning
-(STALL_ATTEMPTS).
+--help gives another), no Traceback on stderr. Real-time runs are asserted like any other:
+on the virtual rig a host stall is counted, not acted on (docs/realtime.md).
 
 README.md runs in one thread and the other documents in another (STREAMS), to halve the
 time; the two never use 127.0.0.1:9876, Rerun's default port, at once.
@@ -56,7 +54,6 @@ import subprocess
 import sys
 import threading
 import time
-import warnings
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -88,6 +85,7 @@ SHORT_RUN: dict[str, dict[str, str]] = {
     "tools/bench_link.py": {"--duration": MAIN_DURATION_S},
     "tools/bench_loop.py": {"--cycles": "200", "--rounds": "1"},
     "tools/bench_protocol.py": {"--number": "1000", "--repeat": "1"},
+    "tools/bench_rig_memory.py": {"--minutes": "0.05", "--sample-s": "1", "--warmup-s": "1"},
     "tools/bench_sim.py": {"--runs": "2", "--ref-runs": "1", "--duration": MAIN_DURATION_S},
     "tools/check_recording.py": {"--duration": MAIN_DURATION_S},
     "tools/fuzz_protocol.py": {"--inputs": "1000"},
@@ -121,15 +119,7 @@ CANNOT_RUN: dict[str, str] = {
         "docs/rig.md"),
 }
 
-#: a closed-loop run in real time that a host stall ended (docs/realtime.md, "When the host
-#: stalls": a stall during the transient can take the disc out of the envelope, status 3,
-#: the envelope named; over a wire the first reading after the stall may be past the
-#: sensor's range, the README's other "diverged" fault) runs again, up to this many times
-#: in all; if every attempt met one, that documented outcome is what the command gave on
-#: this machine, and a warning says so. On this shared 2-CPU machine, with other engineers'
-#: runs beside it, 1 in 8 and at times most of the 0.3 s runs met one (stalls of 3-10 ms
-#: within the first 30 ms, over the pty more often than on the virtual rig)
-STALL_ATTEMPTS = 3
+#: a fault line of a disc out of where it may be (never a drill's own fault)
 DISC_OUT = re.compile(r"outside (the envelope|its range)")
 
 #: exit statuses other than 0 that a command's own documentation gives it, beyond the
@@ -325,30 +315,9 @@ def _rig_kind(args: list[str]) -> str:
     return "slcan" if "--slcan-pty" in args or "slcan" in args else "serial"
 
 
-def _is_realtime_loop(argv: list[str]) -> bool:
-    """The main job closing its loop in real time (not --free-run, not a --dry-run)."""
-    _, args = _program(argv)
-    return "--transport" in args and not {"--free-run", "--dry-run", "--help"} & set(args)
-
-
-def _stall_fault(proc: subprocess.CompletedProcess) -> str | None:
-    """The fault line of a run that a host stall ended: exit 3, the disc out of the envelope
-    or the sensor's range, and the run's own summary counting deadline misses."""
-    faults = [ln for ln in proc.stderr.splitlines() if "error: safety fault" in ln]
-    if proc.returncode != 3 or len(faults) != 1 or not DISC_OUT.search(faults[0]):
-        return None
-    try:
-        misses = json.loads(proc.stdout)["timing"]["deadline_misses"]
-    except (ValueError, KeyError, TypeError):
-        m = re.search(r"deadline misses\s+(\d+)", proc.stdout)
-        misses = int(m.group(1)) if m else 0
-    return faults[0] if misses else None
-
-
 @dataclass
 class Outcome:
-    """What one command did: the line that ran, its status and output, its helpers, and the
-    fault lines of the attempts a host stall ended."""
+    """What one command did: the line that ran, its status and output, its helpers."""
 
     ran: str
     returncode: int
@@ -356,12 +325,6 @@ class Outcome:
     stderr: str
     seconds: float
     helpers: list[Helper] = field(default_factory=list)
-    stalls: list[str] = field(default_factory=list)
-
-    @property
-    def stall_ended(self) -> bool:
-        """Every attempt ended by a host stall: the last one too."""
-        return len(self.stalls) == STALL_ATTEMPTS
 
 
 class Document:
@@ -403,21 +366,14 @@ class Document:
             rig = self.rigs[kind] = _start("rig", _line(argv), self.cwd, self.env)
             return Outcome(_line(argv), 0, rig.first_line, "", time.monotonic() - t0, [rig])
         default_port = any(a in ("serve", "spawn") for a in args)  # --rerun MODE, no port
-        stalls: list[str] = []
-        with RERUN_DEFAULT_PORT if default_port else contextlib.nullcontext():
-            for _ in range(STALL_ATTEMPTS):
-                with self.with_what_it_needs(argv) as (ready, helpers):
-                    line = _line(ready)
-                    t0 = time.monotonic()
-                    proc = subprocess.run(["bash", "-c", line], cwd=self.cwd, env=self.env,
-                                          capture_output=True, text=True, timeout=300)
-                    seconds = time.monotonic() - t0
-                stall = _stall_fault(proc) if _is_realtime_loop(argv) else None
-                if stall is None:
-                    break
-                stalls.append(stall)
-        return Outcome(line, proc.returncode, proc.stdout, proc.stderr, seconds, helpers,
-                       stalls)
+        with (RERUN_DEFAULT_PORT if default_port else contextlib.nullcontext(),
+              self.with_what_it_needs(argv) as (ready, helpers)):
+            line = _line(ready)
+            t0 = time.monotonic()
+            proc = subprocess.run(["bash", "-c", line], cwd=self.cwd, env=self.env,
+                                  capture_output=True, text=True, timeout=300)
+            seconds = time.monotonic() - t0
+        return Outcome(line, proc.returncode, proc.stdout, proc.stderr, seconds, helpers)
 
     @contextlib.contextmanager
     def with_what_it_needs(self, argv: list[str]) -> Iterator[tuple[list[str], list[Helper]]]:
@@ -520,17 +476,12 @@ def test_cannot_run_holds_only_kernel_can():
 def test_documented_command_runs(cmd: Command, run_document: Callable[[str], Document]):
     out = run_document(cmd.doc).outcomes[cmd.text]
     where = (f"ran ({out.seconds:.1f} s): {out.ran}\nstdout: {out.stdout[-1500:]}\n"
-             f"stderr: {out.stderr[-3000:]}"
-             + "".join(f"\nattempt ended by a host stall: {s}" for s in out.stalls))
+             f"stderr: {out.stderr[-3000:]}")
     assert "Traceback" not in out.stderr, where
     for h in out.helpers:
         assert "Traceback" not in h.stderr, f"{h.name}: {h.stderr[-3000:]}"
         if h.name == "rig":  # stopped after the commands it served: SIGTERM is exit 0
             assert h.returncode == 0, f"rig exit {h.returncode}: {h.stderr[-3000:]}"
-    if out.stall_ended:  # the documented outcome of a host stall, every attempt
-        warnings.warn(f"{cmd}: each of {STALL_ATTEMPTS} runs was ended by a host stall of "
-                      f"this machine (exit 3, the disc out): {out.stalls}", stacklevel=1)
-        return
     assert out.returncode in cmd.expected, where
     args = shlex.split(out.ran)
     if out.returncode == 3:  # a drill: one line naming the fault, as the comment says
