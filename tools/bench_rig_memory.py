@@ -244,7 +244,7 @@ def table(rows: list[dict[str, Any]]) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = _Parser(description=__doc__.split("\n\n")[0],
+    p = _Parser(description=__doc__,
                 formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--minutes", type=_positive, default=10.0,
                    help="armed minutes per side (default: 10)")
