@@ -241,9 +241,13 @@ class WireTransport(Transport):
         except _ArmedByAnother:
             raise
         except TransportError:
-            # a late, lost or malformed reply may still have armed the rig for this host
-            with contextlib.suppress(TransportError):
-                self._request(codec.control(Opcode.DISARM), tries=1)
+            # a late, lost or malformed reply may still have armed the rig for this host:
+            # Disarm, unless the rig's latest Status page names another host's session (on a
+            # shared bus a Disarm from here would end that host's run)
+            owner = self.rig_status.get("owner_tag", 0)
+            if not (self.rig_state == _ARMED and owner and owner != codec.tag):
+                with contextlib.suppress(TransportError):
+                    self._request(codec.control(Opcode.DISARM), tries=1)
             codec.end_session()
             raise
 
