@@ -8,7 +8,7 @@ uses the packaged `shared-machine` safety file (a 200-cycle sensor timeout insid
 up to 100 ms old still used). A stall of the machine then costs frames, never the link. The
 tests of the link alone give the rig a disc that rests on its support (`resting_rig_plant`),
 which a stall cannot throw out of the envelope either; the ones that need the loop to hold
-the disc (10 s over the pty and slcan, a stuck sensor) levitate the packaged one. How well
+the disc (10 s over the pty and slcan) levitate the packaged one. How well
 the loop regulates over the wire and how fast the link is are figures of
 tools/bench_link.py.
 """
@@ -251,25 +251,22 @@ def test_the_rigs_drills_count_from_the_arm_not_from_its_start():
     assert died_after_s < 2.0  # 200 frames after the Arm, less the ones arm() took
 
 
-@pytest.mark.parametrize("rig_args, kind", [
-    (["--out-of-range", "3000"], "sensor_range"),
-    (["--inject", "stuck@3000"], "sensor_stuck"),
-])
-def test_a_sensor_fault_at_the_rig_is_the_hosts_fault(tmp_path, rig_args, kind,
-                                                     resting_rig_plant):
-    """Out of range: on a resting disc (the reading is the rig's drill). Stuck: on the
-    levitating one, since the host calls a sensor stuck only while its drive moves."""
-    plant = ["--plant", str(resting_rig_plant)] if kind == "sensor_range" else []
-    proc, out, _, hlog, _ = _run_pair(["--pty", *plant, *rig_args],
+def test_a_sensor_out_of_range_at_the_rig_is_the_hosts_fault(tmp_path, resting_rig_plant):
+    """The rig sends its reading saturated with the valid bit clear: the host's sensor-range
+    fault, 3 s into the armed run (the drill counts from the Arm). (A stuck sensor is the
+    supervisor's business, tested on the virtual rig in tests/test_safety.py: over a wire a
+    reading frozen at the set point's code under a steady drive is, by design, not a fault,
+    so where the rig's `stuck@N` lands would decide this test.)"""
+    proc, out, _, hlog, _ = _run_pair(["--pty", "--plant", str(resting_rig_plant),
+                                       "--out-of-range", "3000"],
                                       ["--duration", "10", *SHARED], "serial", tmp_path)
     assert proc.returncode == exitcodes.SAFETY_FAULT, proc.stderr
-    assert out["safety"]["faults"][0]["kind"] == kind
-    assert out["diverged"] is (kind == "sensor_range")
-    if kind == "sensor_range":  # --out-of-range counts from the Arm: 3 s into the armed run
-        h = load_log(hlog)
-        used = np.flatnonzero(h["flags"] & records.FLAG_FRAME)
-        at = np.flatnonzero(h["fault"])[0]
-        assert 2.90 <= h["t_s"][at] - h["t_s"][used[0]] <= 3.00
+    assert out["safety"]["faults"][0]["kind"] == "sensor_range"
+    assert out["diverged"] is True
+    h = load_log(hlog)
+    used = np.flatnonzero(h["flags"] & records.FLAG_FRAME)
+    at = np.flatnonzero(h["fault"])[0]
+    assert 2.90 <= h["t_s"][at] - h["t_s"][used[0]] <= 3.00
 
 
 def test_a_latched_rig_fault_refuses_the_run_until_cleared(tmp_path, resting_rig_plant):

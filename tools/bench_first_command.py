@@ -56,12 +56,14 @@ def run_once(extra: list[str], duration_s: float) -> dict[str, Any]:
             "fault": faults[0]["message"] if faults else None}
 
 
-def simulated(n: int, duration_s: float) -> list[dict[str, Any]]:
-    """`maglev-hil simulate --mode sampled` of the default controller, seeds 0..n-1."""
+def simulated(n: int, duration_s: float, controller: str | None) -> list[dict[str, Any]]:
+    """`maglev-hil simulate --mode sampled` of the same controller, seeds 0..n-1."""
     out = []
+    ctl = [] if controller is None else ["--controller", controller]
     for seed in range(n):
         p = subprocess.run([sys.executable, "-m", "maglev_hil", "simulate", "--mode", "sampled",
-                            "--duration", f"{duration_s:g}", "--seed", str(seed), "--json"],
+                            "--duration", f"{duration_s:g}", "--seed", str(seed), "--json",
+                            *ctl],
                            capture_output=True, text=True, cwd=ROOT, timeout=300)
         m = json.loads(p.stdout)["metrics"]
         out.append({"settling_s": m["settling_time_s"], "std_residual_m": m["std_residual_m"]})
@@ -112,6 +114,8 @@ def main() -> int:
                     help="observing runs that must exit 0 (default: 9 of 10, scaled)")
     ap.add_argument("--seeds", type=int, default=10,
                     help="seeded simulate runs to compare with (default 10; 0: none)")
+    ap.add_argument("--controller", default=None,
+                    help="the main job's --controller (default: its own default)")
     ap.add_argument("--json", action="store_true", help="one JSON object instead of tables")
     a = ap.parse_args()
     if a.runs < 1 or a.duration <= 0 or a.busy < 0 or a.writers < 0 or a.seeds < 0:
@@ -123,19 +127,21 @@ def main() -> int:
     with load:
         for mode, runs in (("observe", observe), ("enforce", enforce)):
             for i in range(a.runs):
-                runs.append(run_once(["--rig-watchdog", mode], a.duration))
+                ctl = [] if a.controller is None else ["--controller", a.controller]
+                runs.append(run_once(["--rig-watchdog", mode, *ctl], a.duration))
                 print(f"{mode} run {i + 1}/{a.runs}: exit {runs[-1]['rc']}", file=sys.stderr,
                       flush=True)
                 if gone := dead(load.procs):
                     print(f"bench_first_command: load process(es) {gone} exited", file=sys.stderr)
                     return 1
-    sims = simulated(a.seeds, a.duration) if a.seeds else []
+    sims = simulated(a.seeds, a.duration, a.controller) if a.seeds else []
     ok = sum(r["rc"] == 0 for r in observe)
     if a.json:
         print(json.dumps({"load": load.describe(), "observe": observe, "enforce": enforce,
                           "simulate": sims, "observe_ok": ok, "need": need}))
     else:
-        print(f"beside {load.describe()}; {os.cpu_count()} CPUs\n")
+        print(f"{a.controller or 'the default controller'}, beside {load.describe()}; "
+              f"{os.cpu_count()} CPUs\n")
         print(table("--rig-watchdog observe (the default)", observe) + "\n")
         print(table("--rig-watchdog enforce", enforce) + "\n")
         done = [r for r in observe if r["rc"] == 0]
