@@ -108,7 +108,8 @@ def test_fuzz_protocol_small_runs_pass(inputs):
 
 
 # -- help texts -------------------------------------------------------------------------------
-ARGPARSE_TOOLS = sorted(p.name for p in TOOLS.glob("*.py") if "argparse" in p.read_text())
+ARGPARSE_TOOLS = sorted(p.name for p in TOOLS.glob("*.py")  # the tools, not their helpers
+                        if "argparse" in (t := p.read_text()) and "__main__" in t)
 
 
 @pytest.mark.parametrize("name", ARGPARSE_TOOLS)

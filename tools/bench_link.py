@@ -32,30 +32,12 @@ import signal
 import subprocess
 import sys
 from pathlib import Path
-from typing import Any, NoReturn
+from typing import Any
+
+from tool_args import SHARED_SAFETY, OneLineParser, positive
 
 LINKS = ("virtual", "serial", "slcan", "c")
-#: The packaged safety limits for a machine that stalls now and then (a 200-cycle timeout).
-SHARED_SAFETY = (Path(__file__).resolve().parent.parent / "maglev_hil" / "configs" / "safety"
-                 / "shared-machine.yaml")
 PY = sys.executable
-
-
-class _Parser(argparse.ArgumentParser):
-    """argparse whose usage errors are one line on stderr, exit status 2."""
-
-    def error(self, message: str) -> NoReturn:
-        self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
-
-
-def _positive(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not 0.0 < v < 1e6:
-        raise argparse.ArgumentTypeError(f"must be > 0, got {text!r}")
-    return v
 
 
 def _links(text: str) -> list[str]:
@@ -147,9 +129,9 @@ def table(rows: list[dict[str, Any]], rate: float, duration: float) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = _Parser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--duration", type=_positive, default=5.0, help="seconds per link (5)")
-    p.add_argument("--rate-hz", type=_positive, default=1000.0, help="loop and frame rate")
+    p = OneLineParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--duration", type=positive, default=5.0, help="seconds per link (5)")
+    p.add_argument("--rate-hz", type=positive, default=1000.0, help="loop and frame rate")
     p.add_argument("--links", type=_links, default=["virtual", "serial", "slcan"],
                    help=f"comma-separated, from {','.join(LINKS)} (default: "
                         "virtual,serial,slcan)")

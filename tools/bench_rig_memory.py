@@ -12,7 +12,8 @@ rig's stalls (cycles it found a period or more late) and the longest, its larges
 lateness, and with `--log` the rows in the file against the rows the rig counted.
 
 Shared-machine settings, as tools/bench_link.py: the rig's watchdog 250 ms (asked for by the
-host, `--watchdog-ms 250`) and a host sensor timeout of 200 cycles, so a stall of this
+host, `--watchdog-ms 250`) and the packaged shared-machine safety file (a host sensor
+timeout of 200 cycles), so a stall of this
 machine costs frames, not the run. The rig's disc is, by default, too heavy for its coil to
 lift (the packaged plant with m_kg 1000: it rests on its support while the host's controller
 drives the coil at its bound), so that a stall of a shared machine cannot throw it and end
@@ -38,38 +39,21 @@ import tempfile
 import threading
 import time
 from pathlib import Path
-from typing import Any, NoReturn
+from typing import Any
 
 import numpy as np
+from tool_args import SHARED_SAFETY, OneLineParser, positive
 
 from maglev_hil.config import DEFAULT_PLANT
 
 PY = sys.executable
 SIDES = ("log", "nolog")
 WATCHDOG = ["--watchdog-ms", "250"]
-SAFETY = "sensor:\n  timeout_frames: 200\n"
 #: Host runs per side at most (each one that ends early is started again for the time left).
 MAX_HOST_RUNS = 200
 #: The pause before a host run is started again: the disc, at 0 V, falls back onto its
 #: support within ~1.5 s of rig time from wherever the ended run left it.
 RESTART_PAUSE_S = 3.0
-
-
-class _Parser(argparse.ArgumentParser):
-    """argparse whose usage errors are one line on stderr, exit status 2."""
-
-    def error(self, message: str) -> NoReturn:
-        self.exit(2, f"{self.prog}: error: {message} (see --help)\n")
-
-
-def _positive(text: str) -> float:
-    try:
-        v = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
-    if not 0.0 < v < 1e6:
-        raise argparse.ArgumentTypeError(f"must be > 0, got {text!r}")
-    return v
 
 
 def _sides(text: str) -> list[str]:
@@ -244,13 +228,13 @@ def table(rows: list[dict[str, Any]]) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    p = _Parser(description=__doc__,
+    p = OneLineParser(description=__doc__,
                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--minutes", type=_positive, default=10.0,
+    p.add_argument("--minutes", type=positive, default=10.0,
                    help="armed minutes per side (default: 10)")
-    p.add_argument("--sample-s", type=_positive, default=5.0,
+    p.add_argument("--sample-s", type=positive, default=5.0,
                    help="RSS sampling interval [s] (default: 5)")
-    p.add_argument("--warmup-s", type=_positive, default=10.0,
+    p.add_argument("--warmup-s", type=positive, default=10.0,
                    help="the start sample: this long after the host's first start (default: 10)")
     p.add_argument("--sides", type=_sides, default=list(SIDES),
                    help="comma-separated, from log,nolog (default: both)")
@@ -261,8 +245,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.warmup_s >= args.minutes * 60.0:
         p.error("--warmup-s must be shorter than the run")
     with tempfile.TemporaryDirectory() as tmp:
-        safety = Path(tmp) / "bench_safety.yaml"
-        safety.write_text(SAFETY)
+        safety = SHARED_SAFETY
         plant = DEFAULT_PLANT if args.levitate else heavy_plant(Path(tmp) / "heavy.yaml")
         rows = [side(s, args.minutes, args.sample_s, args.warmup_s, Path(tmp), safety, plant)
                 for s in args.sides]
