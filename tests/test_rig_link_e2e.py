@@ -302,14 +302,15 @@ def test_a_rig_of_another_major_is_refused_in_one_line(version):
     assert rig["link"]["controls"].get("arm", 0) == 0
 
 
-def _first_and_second(kind: str, rig_args: list[str], n_paths: int
+def _first_and_second(kind: str, rig_args: list[str], n_paths: int,
+                      host_args: tuple[str, ...] = tuple(SHARED),
                       ) -> tuple[subprocess.CompletedProcess, dict, subprocess.CompletedProcess,
                                  dict]:
     """A first host runs 4 s; once its loop runs, a second host tries the same rig (on the
     second pty if there are two)."""
     with rig_process(rig_args, n_paths=n_paths) as rp:
         argv = [PY, "-m", "maglev_hil", *host_argv(kind, rp.paths[0]), "--duration", "4",
-                *SHARED, "--progress", "--json"]
+                *host_args, "--progress", "--json"]
         first = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                  text=True)
         _wait_for_progress(first)
@@ -317,7 +318,7 @@ def _first_and_second(kind: str, rig_args: list[str], n_paths: int
         # real-time priority (its set-up and pre-flight would starve the first's loop and
         # the kernel worker that moves its pty's bytes): --no-rt
         second, _ = run_host([*host_argv(kind, rp.paths[-1]), "--duration", "1", "--no-rt",
-                              *SHARED])
+                              *host_args])
         out, err = first.communicate(timeout=60)
         rig = rp.stop()
     done = subprocess.CompletedProcess(argv, first.returncode, out, err)
@@ -325,15 +326,22 @@ def _first_and_second(kind: str, rig_args: list[str], n_paths: int
 
 
 def test_a_second_host_is_refused_arm_on_a_shared_bus_and_the_first_run_goes_on(
-        resting_rig_plant):
+        tmp_path, resting_rig_plant):
     """Two hosts on one emulated CAN bus (two slcan adapters): the rig refuses the second
     one's Arm (another session runs), and the second does not Disarm it; the first completes
-    without a fault. (The second host sees the first one's 2,000 frames a second as well,
+    without a fault. (The second host sees all of the first one's traffic as well,
     and python-can's slcan parses them byte by byte: without real-time priority it may read
     the refusal later than the protocol's 3 x 20 ms and say "no reply to Arm" instead; the
-    rig's own count of Arm requests shows it refused them either way.)"""
+    rig's own count of Arm requests shows it refused them either way.) At 250 Hz: the rig
+    process relays every frame to both adapters, python-can's slcan parses byte by byte, and
+    at 1 kHz on this shared machine the first host's commands could queue past even the
+    250 ms watchdog; the refusal is the same at any rate."""
+    safety = tmp_path / "shared-250hz.yaml"  # the shared machine's, in 4 ms cycles
+    safety.write_text("sensor:\n  max_frame_age_s: 0.1\n  timeout_frames: 50\n")
     first, rig, second, out = _first_and_second(
-        "can", ["--slcan-pty", "--hosts", "2", "--plant", str(resting_rig_plant)], 2)
+        "can", ["--slcan-pty", "--hosts", "2", "--plant", str(resting_rig_plant),
+                "--rate-hz", "250"], 2,
+        ("--watchdog-ms", "250", "--safety", str(safety), "--rate-hz", "250"))
     assert first.returncode == 0, first.stderr
     assert second.returncode == exitcodes.TRANSPORT_ERROR, second.stderr
     [line] = error_lines(second.stderr)
