@@ -148,7 +148,10 @@ class Command:
     @property
     def expected(self) -> tuple[int, ...]:
         m = EXITS.search(self.comment)
-        return (int(m.group(1)),) if m else OTHER_STATUS.get(self.text, (0,))
+        if m:
+            return (int(m.group(1)),)
+        return next((v for k, v in OTHER_STATUS.items()  # the tool, with any options
+                     if self.text == k or self.text.startswith(k + " ")), (0,))
 
 
 def _is_program(text: str) -> bool:

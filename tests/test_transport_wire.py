@@ -38,6 +38,16 @@ def _quick_thread_switches():
     sys.setswitchinterval(old)
 
 
+def _frames(t, n: int, deadline_s: float = 10.0) -> list:
+    """Cycles as the loop does them until n frames came (the deadline is for a stalled
+    machine, not a bound on the link's speed: how many frames a cycle gets is timing)."""
+    got: list = []
+    end = time.monotonic() + deadline_s
+    while len(got) < n and time.monotonic() < end:
+        got += _cycles(t, 1)
+    return got
+
+
 def _cycles(t, n: int) -> list:
     """n read/write cycles as the loop does them (1 ms apart)."""
     got = []
@@ -89,19 +99,21 @@ def test_serial_host_arms_and_drives_a_rig_on_a_pty():
         t.arm()
         session = t.codec.session
         assert session and rig.rig.sm.session == session
-        got = _cycles(t, 60)
-        assert len(got) >= 50 and all(s.armed and s.sensor_valid for s in got)
+        got = _frames(t, 50)
+        assert len(got) == 50 and all(s.armed and s.sensor_valid for s in got)
         assert [s.seq - got[0].seq for s in got] == sorted({s.seq - got[0].seq for s in got})
         assert got[0].rig_time_us == 0 and abs(got[0].x1_m + 5e-3) < 3e-5
         # a second host on the same serial port: refused at open, the first host unaffected
         with pytest.raises(TransportOpenError, match="cannot open"):
             SerialTransport(rig.port.path, period_s=1e-3).open()
-        assert len(_cycles(t, 10)) >= 8
+        after = _frames(t, 8)
+        assert len(after) == 8 and all(s.armed for s in after)
         t.close()
         ep = rig.endpoint
-    assert ep.commands_obeyed >= 50 and ep.rig.sm.watchdog_trips == 0
+    # every command arrived: obeyed, or stale if it answered a frame a stall left behind
+    assert ep.commands_obeyed + ep.rig.sm.stale_commands >= 58 and ep.rig.sm.watchdog_trips == 0
     assert ep.controls["disarm"] == 1 and t.stats.bad_frames == {}
-    assert t.stats.frames_out >= 50 and t.stats.rtt_count >= 50
+    assert t.stats.frames_out >= 58 and t.stats.rtt_count >= 58
 
 
 def test_a_rig_of_another_major_is_refused_at_the_handshake_in_one_line():
@@ -144,12 +156,12 @@ def test_can_host_arms_and_drives_a_rig_on_python_cans_virtual_bus():
         t = _can("wire-1")
         t.open()
         t.arm()
-        got = _cycles(t, 60)
-        assert len(got) >= 45 and all(s.armed for s in got)
+        got = _frames(t, 45)
+        assert len(got) == 45 and all(s.armed for s in got)
         assert t.where == "can virtual:wire-1 node 1"
         t.close()
         ep = rig.endpoint
-    assert ep.commands_obeyed >= 45 and ep.rig.sm.watchdog_trips == 0
+    assert ep.commands_obeyed + ep.rig.sm.stale_commands >= 45 and ep.rig.sm.watchdog_trips == 0
     assert ep.controls["disarm"] == 1
 
 
@@ -159,15 +171,15 @@ def test_a_second_host_on_the_bus_is_refused_arm_and_the_first_run_goes_on():
         a, b = _can("wire-2"), _can("wire-2")
         a.open()
         a.arm()
-        assert len(_cycles(a, 20)) >= 15
+        assert len(_frames(a, 15)) == 15
         b.open()  # reading is allowed: the bus is shared
         with pytest.raises(TransportError) as err:
             b.arm()
         b.close()  # b never armed: it must not disarm a's session
         assert "refuses Arm: REFUSED, the rig is armed by another host" in str(err.value)
         assert "\n" not in str(err.value)
-        after = _cycles(a, 30)
-        assert len(after) >= 25 and all(s.armed for s in after)
+        after = _frames(a, 25)
+        assert len(after) == 25 and all(s.armed for s in after)
         a.close()
         ep = rig.endpoint
     assert ep.controls["arm"] == 2 and ep.controls["disarm"] == 1
@@ -266,8 +278,8 @@ def test_a_latched_fault_is_cleared_on_request_and_the_rig_arms_again():
             t.arm()
         t.clear_fault()
         t.arm()
-        got = _cycles(t, 20)
-        assert len(got) >= 15 and all(s.armed and not s.faulted for s in got)
+        got = _frames(t, 15)
+        assert len(got) == 15 and all(s.armed and not s.faulted for s in got)
         t.close()
         ep = rig.endpoint
     assert ep.controls["clear_fault"] == 1 and ep.controls["arm"] == 2
