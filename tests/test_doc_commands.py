@@ -59,6 +59,9 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import pytest
+import yaml
+
+from maglev_hil.config import DEFAULT_PLANT
 
 ROOT = Path(__file__).resolve().parent.parent
 DOCS = [ROOT / "README.md", *sorted((ROOT / "docs").rglob("*.md"))]
@@ -346,6 +349,14 @@ class Document:
         self.env.update(PY=sys.executable, PATH=f"{bin_dir}{os.pathsep}{os.environ['PATH']}",
                         PYTHONPATH=str(self.cwd))
         self.rigs: dict[str, Helper] = {}  # the rig of each kind the document started
+        # every emulated rig's disc rests on its support (too heavy to lift): the host's
+        # command runs as written against it, and a stall of this shared machine cannot
+        # throw the disc and decide the test (a levitating disc over a wire is
+        # tools/bench_link.py's figure)
+        plant = yaml.safe_load(DEFAULT_PLANT.read_text())
+        plant["model"]["m_kg"] = 1000.0
+        (home / "resting.yaml").write_text(yaml.safe_dump(plant))
+        self.resting = ["--plant", str(home / "resting.yaml")]
         self.outcomes: dict[str, Outcome] = {}
         try:
             for cmd in RUNNABLE:
@@ -366,7 +377,8 @@ class Document:
             kind = _rig_kind(args)
             if kind in self.rigs:
                 self.rigs[kind].stop()
-            rig = self.rigs[kind] = _start("rig", _line(argv), self.cwd, self.env)
+            rig = self.rigs[kind] = _start("rig", _line([*argv, *self.resting]), self.cwd,
+                                           self.env)
             return Outcome(_line(argv), 0, rig.first_line, "", time.monotonic() - t0, [rig])
         default_port = any(a in ("serve", "spawn") for a in args)  # --rerun MODE, no port
         with (RERUN_DEFAULT_PORT if default_port else contextlib.nullcontext(),
@@ -387,7 +399,8 @@ class Document:
         helpers: list[Helper] = []
         try:
             if any(a.startswith("/dev/ttyUSB") for a in argv):
-                rig = _start("rig", "maglev-hil rig --pty", self.cwd, self.env)
+                rig = _start("rig", _line(["maglev-hil", "rig", "--pty", *self.resting]),
+                             self.cwd, self.env)
                 helpers.append(rig)
                 argv = [rig.first_line if a.startswith("/dev/ttyUSB") else a for a in argv]
                 argv = _set(argv, {k: v for k, v in EMULATED_RIG_HOST.items()

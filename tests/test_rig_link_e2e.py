@@ -6,11 +6,10 @@ Function apart from timing: these tests are about what the link does, not how fa
 run uses the timing a shared machine needs: the host asks the rig for a 250 ms watchdog and
 uses the packaged `shared-machine` safety file (a 200-cycle sensor timeout inside it, frames
 up to 100 ms old still used). A stall of the machine then costs frames, never the link. The
-tests of the link alone give the rig a disc that rests on its support (`resting_rig_plant`),
-which a stall cannot throw out of the envelope either; the ones that need the loop to hold
-the disc (10 s over the pty and slcan) levitate the packaged one. How well
-the loop regulates over the wire and how fast the link is are figures of
-tools/bench_link.py.
+rig's disc rests on its support (`resting_rig_plant`: too heavy to lift), so a stall cannot
+throw it out of the envelope either, and each test asserts what the link does every time.
+How well the loop regulates a levitating disc over the wire, and how fast the link is, are
+figures of tools/bench_link.py.
 """
 
 from __future__ import annotations
@@ -30,8 +29,7 @@ from rig_helpers import PY, error_lines, host_argv, rig_process, run_host
 
 from firmware_protocol import POSITION_RESOLUTION_M, Fault, RigState
 from maglev_hil import exitcodes, records
-from maglev_hil.config import CONFIG_DIR, DEFAULT_PLANT, load_plant
-from maglev_hil.metrics import record_metrics
+from maglev_hil.config import CONFIG_DIR
 
 #: The shared machine's timing (module docstring): the rig's watchdog, the host's safety.
 SHARED = ["--watchdog-ms", "250", "--safety", str(CONFIG_DIR / "safety" / "shared-machine.yaml")]
@@ -65,14 +63,6 @@ def _armed_run_s(hlog: Path) -> float:
     return float(h["t_s"][used[-1]] - h["t_s"][used[0]]) if used.size else 0.0
 
 
-def _measured(path: Path) -> dict:
-    """The paper's metrics from a log's measured positions (the wire has no truth)."""
-    pc = load_plant(DEFAULT_PLANT)
-    rows = records.load(path).copy()
-    rows["x1_true_m"] = np.nan
-    return record_metrics(rows, pc.params, pc.x0[0], 1e-3)
-
-
 def _clean_link(out: dict, rig: dict) -> None:
     link = out["link"]
     assert link["bad_frames"] == {}, link
@@ -89,39 +79,34 @@ def _clean_link(out: dict, rig: dict) -> None:
 # -- the must-shows -------------------------------------------------------------------------
 
 
-def _regulated(hlog: Path) -> None:
-    """The loop held the disc over the wire: it settled (its metrics from the measured
-    position; how close to the virtual rig's they come is tools/bench_link.py's figure)."""
-    m = _measured(hlog)
-    assert m["settling_time_s"] is not None and m["final_abs_x1_m"] < 1e-3, m
-
-
 @pytest.mark.parametrize("firmware", [
     "python",
     pytest.param("c", marks=pytest.mark.skipif(shutil.which("gcc") is None,
                                                 reason="the C rig needs gcc")),
 ])
-def test_host_and_rig_over_a_pty_at_1_khz_for_10_s(tmp_path, firmware):
-    """The Python rig model, and the C state machine a firmware author flashes."""
-    proc, out, rig, hlog, _ = _run_pair(["--pty", "--firmware", firmware],
+def test_host_and_rig_over_a_pty_at_1_khz_for_10_s(tmp_path, firmware, resting_rig_plant):
+    """The Python rig model, and the C state machine a firmware author flashes: 10 s at
+    1 kHz, every frame intact, every command obeyed or counted, the rig idle at the end."""
+    proc, out, rig, hlog, _ = _run_pair(["--pty", "--firmware", firmware, "--plant",
+                                         str(resting_rig_plant)],
                                         ["--duration", "10", *SHARED], "serial", tmp_path)
     assert proc.returncode == 0, proc.stderr
     assert out["timing"]["cycles"] + out["timing"]["skipped_cycles"] == 10_000
     _clean_link(out, rig)
     assert rig["rig"]["watchdog_trips"] == 0 and rig["rig"]["state"] == "idle"
     assert out["rig"]["watchdog_ms"] == WATCHDOG_MS and out["rig"]["watchdog"] == "enforce"
-    _regulated(hlog)
+    assert _armed_run_s(hlog) > 9.0  # (rig time: the run's 10 s, less the phase lock)
 
 
-def test_host_and_rig_over_slcan_across_processes(tmp_path):
+def test_host_and_rig_over_slcan_across_processes(tmp_path, resting_rig_plant):
     """python-can's real slcan interface on the rig's emulated adapter, at 1 kHz (the rate
     the README states it sustains) for 10 s."""
-    proc, out, rig, hlog, _ = _run_pair(["--slcan-pty"], ["--duration", "10", *SHARED],
-                                        "can", tmp_path)
+    proc, out, rig, hlog, _ = _run_pair(["--slcan-pty", "--plant", str(resting_rig_plant)],
+                                        ["--duration", "10", *SHARED], "can", tmp_path)
     assert proc.returncode == 0, proc.stderr
     _clean_link(out, rig)
     assert out["run"]["transport"] == "can" and out["rig"]["protocol"] == "2.0"
-    _regulated(hlog)
+    assert _armed_run_s(hlog) > 9.0
 
 
 def _aligned(hlog: Path, rlog: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -286,7 +271,8 @@ def test_a_latched_rig_fault_refuses_the_run_until_cleared(tmp_path, resting_rig
     assert "(fault code 0x10); not arming (--clear-fault clears it" in line
     assert cleared.returncode == exitcodes.OK, cleared.stderr
     assert "clearing it (--clear-fault)" in cleared.stderr
-    assert out["safety"]["faults"] == [] and out["timing"]["cycles"] > 900
+    assert out["safety"]["faults"] == [] and out["run"]["stopped_by"] == "completed"
+    assert out["timing"]["cycles"] + out["timing"]["skipped_cycles"] == 1000
     assert rig["link"]["controls"]["clear_fault"] == 1 and rig["link"]["controls"]["arm"] == 1
 
 

@@ -122,6 +122,7 @@ class WireTransport(Transport):
         self.rig_state = _IDLE
         self.rig_faults = 0
         self.rig_status: dict[str, Any] = {}  # the latest Status pages' fields
+        self.run_watchdog_ms: int | None = None  # what SetWatchdog's reply put in force
         self.status_pages = 0
         self._decoder: Any = None
         self._reset_link()
@@ -223,6 +224,8 @@ class WireTransport(Transport):
             if wd is not None and wd.result == Result.OK and wd.value != self.watchdog_ms:
                 raise TransportError(f"{self.where}: the rig keeps a {wd.value} ms watchdog, "
                                      f"not the {self.watchdog_ms} ms asked for; not arming")
+            if wd is not None and wd.result == Result.OK:
+                self.run_watchdog_ms = wd.value  # the session's (the rig's default after)
         reply = self._request(codec.arm_request())
         try:
             if reply is None:
@@ -498,8 +501,8 @@ class WireTransport(Transport):
         return rig_summary(
             protocol=None if self.rig_version is None else version_line(*self.rig_version),
             state=self.rig_state, faults=self.rig_faults,
-            watchdog_ms=st.get("watchdog_ms", self.watchdog_ms if self.codec.session
-                               else None),
+            watchdog_ms=(self.run_watchdog_ms if self.run_watchdog_ms is not None
+                         else st.get("watchdog_ms")),
             watchdog="enforce", watchdog_trips=st.get("watchdog_trips"),
             missed_commands=st.get("missed_commands"), status=dict(st))
 
