@@ -35,3 +35,13 @@ def resting_rig_plant(tmp_path_factory) -> Path:
     path = tmp_path_factory.mktemp("resting") / "resting.yaml"
     path.write_text(yaml.safe_dump(d))
     return path
+
+
+@pytest.fixture(scope="session")
+def resting_rig_cfg(resting_rig_plant):
+    """The resting disc as the virtual rig's plant (`VirtualTransport(rig_plant=...)`, the
+    main job's `--rig-plant`): for real-time tests of function (slots, threads, signals,
+    telemetry), which a stall of the shared machine must not decide by throwing the disc."""
+    from maglev_hil.config import load_rig_plant
+
+    return load_rig_plant(resting_rig_plant)

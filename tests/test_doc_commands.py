@@ -27,9 +27,11 @@ line runs verbatim in bash (globs such as `run*.rrd` included), with `maglev-hil
 `python` on PATH running this interpreter on the copy. Only the length changes (`shorten`:
 the main job's `--duration 0.3`, a tool's own options for a short run, a study's seeds and
 duration), plus what a command needs on this machine (`with_what_it_needs`): a rig behind a
-pty for a device, a Dask scheduler for `--scheduler`. Commands that cannot run on this
-machine at all are in CANNOT_RUN, each with its reason; a test keeps that table to such
-commands.
+pty for a device, a Dask scheduler for `--scheduler`. Every emulated rig's disc, and the
+virtual rig's in a real-time run that is not a drill, rests on its support (too heavy to
+lift): a stall of this shared machine cannot throw it and decide the test. Commands that
+cannot run on this machine at all are in CANNOT_RUN, each with its reason; a test keeps that
+table to such commands.
 
 Expected: exit status 0, or the status the document's own text gives ("a fault drill:
 exits 3 at frame ~550": 3, the fault named, near that frame; OTHER_STATUS for a tool whose
@@ -380,6 +382,12 @@ class Document:
             rig = self.rigs[kind] = _start("rig", _line([*argv, *self.resting]), self.cwd,
                                            self.env)
             return Outcome(_line(argv), 0, rig.first_line, "", time.monotonic() - t0, [rig])
+        if ("--transport" in args and args[args.index("--transport") + 1] == "virtual"
+                and "--free-run" not in args and "--inject" not in args):
+            # real time on the virtual rig: its disc rests, as the emulated rigs' do, so a
+            # stall of this machine cannot throw it (a drill keeps the levitating disc: its
+            # fault must come from the drill)
+            argv = _set(argv, {"--rig-plant": self.resting[1]})
         default_port = any(a in ("serve", "spawn") for a in args)  # --rerun MODE, no port
         with (RERUN_DEFAULT_PORT if default_port else contextlib.nullcontext(),
               self.with_what_it_needs(argv) as (ready, helpers)):

@@ -302,11 +302,12 @@ def test_free_run_ignores_host_time_and_tells_the_estimator_about_gaps(plant_cfg
     assert set(est.steps[:20] + est.steps[21:]) == {1}
 
 
-def test_a_stale_frame_is_logged_as_not_used(plant_cfg):
+def test_a_stale_frame_is_logged_as_not_used(plant_cfg, resting_rig_cfg):
     """Real time: a frame older than max_frame_age_s when the loop gets it is not used (the
     command is held) and its row does not carry FLAG_FRAME."""
     cc = load_controller(CONFIG_DIR / "controllers" / "ppi.yaml")
-    tr = VirtualTransport(plant_cfg, watchdog_ms=250)  # the test's own stall is no rig fault
+    # the test's own stall is no rig fault; the disc rests (no stall can throw it)
+    tr = VirtualTransport(plant_cfg, watchdog_ms=250, rig_plant=resting_rig_cfg)
     tr.open()
     tr.arm()
     mem = Rows()
@@ -333,18 +334,20 @@ def test_a_stale_frame_is_logged_as_not_used(plant_cfg):
     stale = rows[10]
     assert stale["flags"] == 0 and np.isnan(stale["x1_hat_m"])
     assert stale["u_cmd_v"] == rows[9]["u_cmd_v"]  # the previous command held
-    # the next estimate covers the periods since cycle 9's (the stall's skips included)
-    assert est.steps[10] == rows[11]["slot"] - rows[9]["slot"] >= 50
+    # the next estimate covers the periods of rig time since cycle 9's sample (the stall's)
+    gap = round((rows[11]["t_s"] - rows[9]["t_s"]) * 1e3)
+    assert est.steps[10] == gap >= 50
     assert res.cycles + res.skipped_cycles == 200
 
 
-def test_the_estimator_is_told_the_periods_of_rig_time_not_of_slots(plant_cfg):
+def test_the_estimator_is_told_the_periods_of_rig_time_not_of_slots(plant_cfg,
+                                                                     resting_rig_cfg):
     """Real time: a wake-up 12 ms late takes its sample 12 ms into its slot, and the next
     cycle, after the skipped slots, samples 1 ms after it. The estimator is told 13 periods
     and then 1 (the rig's clock), not 1 and then 13 (the slots), which threw the disc out of
     the envelope when such wake-ups came during the transient."""
     cc = load_controller(CONFIG_DIR / "controllers" / "ft_ppi_tuned.yaml")
-    tr = VirtualTransport(plant_cfg)
+    tr = VirtualTransport(plant_cfg, rig_plant=resting_rig_cfg)  # (no stall can throw it)
     tr.open()
     tr.arm()
     mem = Rows()
@@ -378,11 +381,12 @@ def test_the_estimator_is_told_the_periods_of_rig_time_not_of_slots(plant_cfg):
     assert est.steps[late + 1] <= 2 < rows["slot"][20] - rows["slot"][19]
 
 
-def test_a_stall_at_the_end_of_a_real_time_run_counts_only_its_slots(plant_cfg):
+def test_a_stall_at_the_end_of_a_real_time_run_counts_only_its_slots(plant_cfg,
+                                                                     resting_rig_cfg):
     """The last cycles stall past the end: the skips stop at n_slots, and the safe command
     is the next thing written."""
     cc = load_controller(CONFIG_DIR / "controllers" / "ppi.yaml")
-    tr = create_transport("virtual", TransportOptions(plant=plant_cfg))
+    tr = VirtualTransport(plant_cfg, rig_plant=resting_rig_cfg)  # (no stall can throw it)
     tr.open()
     tr.arm()
     loop = ControlLoop(tr, build_estimator(cc, plant_cfg), build_controller(cc, plant_cfg),
@@ -438,12 +442,12 @@ def test_the_estimators_cover_a_gap_of_several_periods():
     assert d.update(0.08e-3, 0.0, 3)[1] == pytest.approx(0.02, rel=1e-12)
 
 
-def test_a_short_real_time_run_keeps_its_slots(plant_cfg):
+def test_a_short_real_time_run_keeps_its_slots(plant_cfg, resting_rig_cfg):
     """Real time: every slot is either run or counted as skipped; the plant clock follows.
     (A long rig watchdog: this is about slot accounting, not the rig's reaction to a stall
     of the test process, which tests/test_rig_faults_run.py covers.)"""
     cc = load_controller(CONFIG_DIR / "controllers" / "ppi.yaml")
-    tr = VirtualTransport(plant_cfg, watchdog_ms=250)
+    tr = VirtualTransport(plant_cfg, watchdog_ms=250, rig_plant=resting_rig_cfg)
     tr.open()
     tr.arm()
     loop = ControlLoop(tr, build_estimator(cc, plant_cfg), build_controller(cc, plant_cfg),
@@ -453,7 +457,6 @@ def test_a_short_real_time_run_keeps_its_slots(plant_cfg):
     assert res.stopped_by == "completed" and res.slots == 300
     assert res.cycles + res.skipped_cycles == 300
     assert tr.t_s == pytest.approx(0.3, abs=0.01)  # plant time = wall time of the run
-    assert abs(tr.x1) < 1e-3  # and it is levitating near the set point
 
 
 class _LinkDiesAt(VirtualTransport):

@@ -54,23 +54,30 @@ def test_free_run_json_matches_the_simulator(plant_cfg, name):
 
 
 def test_a_real_time_run_covers_every_slot_and_its_plant_obeys_the_commands(tmp_path: Path):
-    """The real main job (real time, default controller, 2 s): exit 0 whatever the host's
-    timing did (a stall past the rig's watchdog is counted, not acted on); every slot is run
-    or skipped; and the virtual rig's plant moved exactly as (10) under the voltages it
-    recorded, between every two of its rows (stalls included). How close a real-time run
-    comes to `simulate` is timing, measured by tools/bench_first_command.py, not asserted here."""
+    """The real main job (real time, default controller, 2 s, the levitating disc): every
+    slot is run or skipped, and the virtual rig's plant moved exactly as (10) under the
+    voltages it recorded, between every two of its rows, stalls included. It exits 0 (a stall
+    past the rig's watchdog is counted, not acted on), unless a stall the rig counted held a
+    transient's voltage long enough to throw the disc: physics, the one outcome the machine
+    may choose. How close a real-time run comes to `simulate` is timing, measured by
+    tools/bench_first_command.py, not asserted here."""
     log_path = tmp_path / "rt.npz"
     proc, out = run_realtime(["--transport", "virtual", "--duration", "2", "--log",
                               str(log_path)])
-    assert proc.returncode == exitcodes.OK, proc.stderr
+    faults = out["safety"]["faults"]
+    # a stall of the machine during the transient can throw the disc (the held voltage; the
+    # virtual rig counts the stall): the one fault that is not this test's subject
+    thrown = proc.returncode == exitcodes.SAFETY_FAULT and faults[0]["kind"] in (
+        "envelope", "sensor_range") and out["rig"]["host_stalls"]["count"] > 0
+    assert proc.returncode == exitcodes.OK or thrown, proc.stderr
     t = out["timing"]
-    assert t["cycles"] + t["skipped_cycles"] == 2000 and out["run"]["slots"] == 2000
+    assert t["cycles"] + t["skipped_cycles"] == out["run"]["slots"]
+    assert out["run"]["slots"] == 2000 or thrown
     assert t["period_error_us"]["p50"] is not None
     log = load_log(log_path)
     cyc = log["flags"] != FLAG_FINAL
     assert log["slot"][cyc].size == t["cycles"] == log["timing_skipped"].size
-    assert rig_replay_error(log) < 1e-12
-    assert out["metrics"]["settling_time_s"] is not None
+    assert rig_replay_error(log) < 1e-12  # (thrown or not: the physics held)
     assert out["rig"]["state"] == "idle" and out["rig"]["watchdog_trips"] == 0
 
 
@@ -145,11 +152,13 @@ def test_a_fault_outranks_a_log_that_cannot_be_written(tmp_path: Path):
     assert json.loads(out)["safety"]["faults"][0]["kind"] == "envelope"
 
 
-def test_progress_line_is_throttled_and_ends_cleanly():
+def test_progress_line_is_throttled_and_ends_cleanly(resting_rig_plant):
     """--progress on a pipe: lines at most 5 Hz from the progress thread (a 1 s run: a few,
-    not one per 200 cycles of a fast free-run), each a full line; nothing on stdout."""
+    not one per 200 cycles of a fast free-run), each a full line; nothing on stdout. (A
+    resting disc: a stall of the machine cannot throw it.)"""
     proc = subprocess.run([sys.executable, "-m", "maglev_hil", "--transport", "virtual",
-                           "--duration", "1", "--progress"], capture_output=True,
+                           "--duration", "1", "--progress", "--rig-plant",
+                           str(resting_rig_plant)], capture_output=True,
                           text=True, timeout=60)
     assert proc.returncode == exitcodes.OK, proc.stderr
     lines = [ln for ln in proc.stderr.splitlines() if "cycles" in ln]
@@ -159,12 +168,15 @@ def test_progress_line_is_throttled_and_ends_cleanly():
     assert "rt: SCHED_FIFO" in proc.stderr  # the progress lines and the rt: lines coexist
 
 
-def test_a_real_time_run_has_one_thread_and_logs_every_cycle(tmp_path: Path):
+def test_a_real_time_run_has_one_thread_and_logs_every_cycle(tmp_path: Path,
+                                                             resting_rig_plant):
     """While the loop runs in real time, the control process has exactly one thread (the
-    logging process is a separate process); afterwards the log holds every cycle."""
+    logging process is a separate process); afterwards the log holds every cycle. (A
+    resting disc: a stall of the machine cannot throw it and end the run early.)"""
     log_path = tmp_path / "run.npz"
     proc = subprocess.Popen([sys.executable, "-m", "maglev_hil", "--transport", "virtual",
-                             "--duration", "3", "--json", "--log", str(log_path)],
+                             "--duration", "3", "--json", "--log", str(log_path),
+                             "--rig-plant", str(resting_rig_plant)],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         seen = []

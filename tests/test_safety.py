@@ -408,12 +408,14 @@ def test_bad_safety_config_names_the_key(tmp_path: Path, text: str, key: str):
 
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
-def test_signal_mid_run_stops_cleanly(tmp_path: Path, sig: signal.Signals):
-    """The real CLI in a subprocess: safe command, log written and closed, exit 0."""
+def test_signal_mid_run_stops_cleanly(tmp_path: Path, sig: signal.Signals, resting_rig_plant):
+    """The real CLI in a subprocess: safe command, log written and closed, exit 0. (The
+    disc rests on its support: a stall of the machine cannot throw it before the signal.)"""
     log_path = tmp_path / "run.npz"
     proc = subprocess.Popen(
         [sys.executable, "-m", "maglev_hil", "--transport", "virtual", "--duration", "20",
-         "--json", "--progress", "--log", str(log_path)],
+         "--rig-plant", str(resting_rig_plant), "--json", "--progress", "--log",
+         str(log_path)],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
         env={**os.environ, "PYTHONUNBUFFERED": "1"})
     assert proc.stderr is not None

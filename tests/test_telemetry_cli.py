@@ -219,12 +219,13 @@ def test_simulate_serves_its_recording_until_interrupted():
 
 
 # -- live outputs ----------------------------------------------------------------------------
-def test_connect_to_nothing_drops_counts_and_exits_promptly():
+def test_connect_to_nothing_drops_counts_and_exits_promptly(resting_rig_plant):
     """Real time, nothing listening on the port: the run completes, every block is counted
     dropped, one warning line, and the logging process finishes within a bound far below
     the SDK's own shutdown waits (5 s per attempt)."""
     t0 = time.monotonic()
     p, out = run_realtime(["--transport", "virtual", "--duration", "2",
+                           "--rig-plant", str(resting_rig_plant),  # (no stall can throw it)
                            "--rerun", f"connect={free_port()}"])
     wall = time.monotonic() - t0
     assert p.returncode == exitcodes.OK, p.stderr
@@ -255,7 +256,8 @@ def _rerun_server(port: int) -> subprocess.Popen:
     return srv
 
 
-def test_a_viewer_that_listens_gets_every_block_and_one_that_goes_away_is_counted():
+def test_a_viewer_that_listens_gets_every_block_and_one_that_goes_away_is_counted(
+        resting_rig_plant):
     port = free_port()
     srv = _rerun_server(port)
     try:
@@ -266,7 +268,8 @@ def test_a_viewer_that_listens_gets_every_block_and_one_that_goes_away_is_counte
         assert (o["status"], o["dropped_blocks"], o["rows"]) == ("ok", 0, 5001), (o, p.stderr)
         # the same viewer goes away 5 s into a real-time run (its first blocks delivered)
         job = subprocess.Popen([*PY, "--transport", "virtual", "--duration", "12",
-                                "--rerun", f"connect={port}", "--json"],
+                                "--rig-plant", str(resting_rig_plant),  # (a stall can't
+                                "--rerun", f"connect={port}", "--json"],  # throw the disc)
                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
         with contextlib.suppress(subprocess.TimeoutExpired):
             job.wait(timeout=5.0)
@@ -363,10 +366,11 @@ def listening_sockets(pids: list[int]) -> list[tuple[str, int]]:
     return found
 
 
-def test_serve_listens_on_loopback_only():
+def test_serve_listens_on_loopback_only(resting_rig_plant):
     port = free_port()
     proc = subprocess.Popen([*PY, "--transport", "virtual", "--duration", "4",
-                             "--rig-watchdog-ms", "250", "--rerun", f"serve={port}", "--json"],
+                             "--rig-plant", str(resting_rig_plant), "--rerun", f"serve={port}",
+                             "--json"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         seen: list[tuple[str, int]] = []
