@@ -25,6 +25,11 @@ _WHAT: dict[Fault, str] = {
 }
 
 
+def fault_names(bits: int) -> list[str]:
+    """The names of latched fault bits, lower case (`watchdog`, `bad_stream`, ...)."""
+    return [n.lower() for f in Fault if bits & f and (n := f.name)]
+
+
 def describe(bits: int, *, silence_s: float | None = None,
              watchdog_s: float | None = None) -> str:
     """One line for latched fault bits; for the watchdog, the host's silence when known

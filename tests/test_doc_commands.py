@@ -268,6 +268,7 @@ class Helper:
     err: Path
     first_line: str = ""
     returncode: int | None = None
+    hung: str = ""  # the process tree when it did not end within 30 s of SIGTERM
 
     def stop(self) -> None:
         if self.proc.stdin is not None:
@@ -277,12 +278,25 @@ class Helper:
         try:
             self.returncode = self.proc.wait(timeout=30)
         except subprocess.TimeoutExpired:
+            self.hung = _process_tree(self.proc.pid)  # what it waited on, for the report
             self.proc.kill()
             self.returncode = self.proc.wait()
 
     @property
     def stderr(self) -> str:
         return self.err.read_text(errors="replace")
+
+
+def _process_tree(pid: int) -> str:
+    """`ps` lines of pid and its descendants (state, scheduling, CPU, what each waits in)."""
+    ps = subprocess.run(["ps", "-eo", "pid,ppid,stat,cls,rtprio,psr,wchan:24,args"],
+                        capture_output=True, text=True).stdout.splitlines()
+    rows = [ln.split(None, 7) for ln in ps[1:]]
+    tree, grew = {str(pid)}, True
+    while grew:
+        more = {r[0] for r in rows if r[1] in tree} - tree
+        grew, tree = bool(more), tree | more
+    return "\n".join([ps[0], *(ln for ln, r in zip(ps[1:], rows, strict=True) if r[0] in tree)])
 
 
 def _start(name: str, line: str, cwd: Path, env: dict[str, str], stdin: int | None = None
@@ -505,7 +519,7 @@ def test_documented_command_runs(cmd: Command, run_document: Callable[[str], Doc
     for h in out.helpers:
         assert "Traceback" not in h.stderr, f"{h.name}: {h.stderr[-3000:]}"
         if h.name == "rig":  # stopped after the commands it served: SIGTERM is exit 0
-            assert h.returncode == 0, f"rig exit {h.returncode}: {h.stderr[-3000:]}"
+            assert h.returncode == 0, f"rig exit {h.returncode}: {h.stderr[-3000:]}\n{h.hung}"
     assert out.returncode in cmd.expected, where
     args = shlex.split(out.ran)
     if out.returncode == 3:  # a drill: one line naming the fault, as the comment says

@@ -120,6 +120,7 @@ def test_link_faults_are_seeded_and_counted():
     runs = []
     for _ in range(2):
         lf = LinkFaults(spec)
+        lf.frame(0, 0)  # the first armed frame: faults start
         out = []
         for i in range(2000):
             out += lf.apply(bytes([i & 0xFF]) * 12, i * 1_000_000)
@@ -133,6 +134,8 @@ def test_link_faults_are_seeded_and_counted():
 def test_corruption_never_leaves_a_byte_as_it_was():
     lf = LinkFaults(FaultSpec(corrupt=1.0))
     data = bytes(range(12))
+    assert lf.apply(data, 0) == [data] and lf.counts.units == 0  # not armed yet: untouched
+    lf.frame(0, 0)
     out = lf.apply(data, 0)[0]
     assert all(a != b for a, b in zip(out, data, strict=True))
     arb, payload = lf.apply((0x101, bytes(8)), 0)[0]
@@ -141,6 +144,7 @@ def test_corruption_never_leaves_a_byte_as_it_was():
 
 def test_delay_and_silence():
     lf = LinkFaults(FaultSpec(delay=1.0, delay_ms=2.0, silent_ms=3.0, silent_at=5))
+    lf.frame(0, 0)
     assert lf.apply(b"a", 0) == [] and lf.next_due() == 2_000_000
     assert lf.pop_due(1_999_999) == [] and lf.pop_due(2_000_000) == [b"a"]
     lf.frame(5, 10_000_000)

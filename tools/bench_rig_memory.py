@@ -229,7 +229,7 @@ def table(rows: list[dict[str, Any]]) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     p = OneLineParser(description=__doc__,
-                formatter_class=argparse.RawDescriptionHelpFormatter)
+                      formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--minutes", type=positive, default=10.0,
                    help="armed minutes per side (default: 10)")
     p.add_argument("--sample-s", type=positive, default=5.0,

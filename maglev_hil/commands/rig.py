@@ -138,7 +138,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     r.add_argument("--spin-us", metavar="US", type=non_negative_float,
                    default=DEFAULT_SPIN_NS / 1e3,
                    help=f"spin this long before each deadline (default: {DEFAULT_SPIN_NS / 1e3:g})")
-    f = p.add_argument_group("fault injection")
+    f = p.add_argument_group(
+        "fault injection", "the link's faults (--drop .. --kill-at) start at the rig's first "
+        "accepted Arm: the handshake always gets through")
     f.add_argument("--inject", metavar="KIND@FRAME", action="append", default=[],
                    help="the rig model's injections (rig-side kinds of the main job's "
                         "--inject), e.g. stuck@500")

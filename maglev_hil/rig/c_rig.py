@@ -19,6 +19,7 @@ import signal
 import subprocess
 import sys
 import tempfile
+import threading
 from pathlib import Path
 from types import FrameType
 from typing import Any
@@ -30,6 +31,8 @@ PROTOCOL_C = Path(firmware_protocol.__file__).resolve().parent / "c"
 SOURCES = (HERE / "c" / "c_rig.c", PROTOCOL_C / "maglev_protocol.c", PROTOCOL_C / "mp_rig.c")
 HEADERS = (PROTOCOL_C / "maglev_protocol.h", PROTOCOL_C / "mp_rig.h")
 CFLAGS = ("-std=c99", "-O2", "-Wall", "-Wextra", "-pedantic")
+#: How long the C rig, then its plant, may take to end once asked (then SIGKILL, said).
+STOP_S = 10.0
 
 
 class CRigError(RuntimeError):
@@ -72,6 +75,14 @@ def _realtime(pid: int, priority: int, cpu: int | None) -> None:
             os.sched_setaffinity(pid, {cpu})
 
 
+def _kill(proc: subprocess.Popen[Any], what: str) -> None:
+    if proc.poll() is None:
+        print(f"maglev-hil rig: {what} did not end within {STOP_S:g} s of being asked; "
+              "killed", file=sys.stderr, flush=True)
+        with contextlib.suppress(ProcessLookupError):
+            proc.kill()
+
+
 def run(args: Any, period_s: float, watchdog_ms: int, cpu: int | None) -> int:
     """Run the C rig for the `maglev-hil rig` arguments; its exit status."""
     exe = build()
@@ -99,9 +110,14 @@ def run(args: Any, period_s: float, watchdog_ms: int, cpu: int | None) -> int:
         if args.rt:
             _realtime(crig.pid, args.rt_priority, cpu)
 
+        killer: list[threading.Timer] = []
+
         def forward(signum: int, frame: FrameType | None) -> None:
             with contextlib.suppress(ProcessLookupError):
                 crig.send_signal(signal.SIGTERM)
+            if not killer:  # the end is bounded, whatever the C rig or its plant waits on
+                killer.append(threading.Timer(STOP_S, _kill, (crig, "the C rig")))
+                killer[0].start()
 
         old = {s: signal.signal(s, forward) for s in (signal.SIGINT, signal.SIGTERM)}
         try:
@@ -114,10 +130,16 @@ def run(args: Any, period_s: float, watchdog_ms: int, cpu: int | None) -> int:
             print(path, flush=True)
             out = crig.stdout.read()
             crig.wait()
-            plant.wait(30)
+            try:
+                plant.wait(STOP_S)  # it ends at the end of its input
+            except subprocess.TimeoutExpired:
+                _kill(plant, "its plant")
+                plant.wait()
         finally:
             for s, h in old.items():
                 signal.signal(s, h)
+            for t in killer:
+                t.cancel()
         lines = [ln for ln in out.splitlines() if ln.startswith("{")]
         summary = json.loads(lines[-1]) if lines else {}
         if args.log is not None and log.is_file():

@@ -18,7 +18,11 @@ sends them when their time comes (`pop_due`).
 
 Frames are counted from the rig's first accepted Arm (`RigEndpoint.arm_frame`), not from
 the process's start, so a drill happens at the same point of the armed run however long
-the host took to connect.
+the host took to connect. For the same reason every fault starts there: until the first
+armed frame (`frame(0, ...)`) units pass untouched, so the handshake and the Arm exchange
+always get through and the drill's outcome does not hang on which reply the random stream
+happened to hit (with 5 % drop and 1 % byte corruption, one reply in six is lost: three
+tries of an Arm fail about once in 200 connects).
 """
 
 from __future__ import annotations
@@ -93,9 +97,12 @@ class LinkFaults:
         self._n = 0
         self._silent_until = -1
         self._silent_from = NEVER
+        self._armed = False  # faults start at the first armed frame
 
     def frame(self, k: int, now_ns: int) -> None:
-        """Frame k after the Arm starts now (the silent window opens at its frame)."""
+        """Frame k after the Arm starts now (the faults start at frame 0, the silent window
+        opens at its frame)."""
+        self._armed = True
         if k == self.spec.silent_at:
             self._silent_from = now_ns
             self._silent_until = now_ns + int(self.spec.silent_ms * 1e6)
@@ -106,6 +113,8 @@ class LinkFaults:
     def apply(self, unit: Any, now_ns: int) -> list[Any]:
         """The units to send now for `unit` (delayed ones are kept for `pop_due`)."""
         s, rng, c = self.spec, self._rng, self.counts
+        if not self._armed:
+            return [unit]
         c.units += 1
         if self.silent(now_ns):
             c.silenced += 1

@@ -34,12 +34,13 @@ import math
 from collections.abc import Mapping
 from typing import Any
 
-from firmware_protocol import WATCHDOG_DEFAULT_MS, Fault, Opcode, Result, RigState, SensorStatus
+from firmware_protocol import WATCHDOG_DEFAULT_MS, Opcode, Result, RigState, SensorStatus
 from maglev_hil.config import PlantConfig
 from maglev_hil.plant import DEFAULT_SUBSTEPS, advance, advance_rig
 from maglev_hil.rig.injections import KINDS, KNOCK_X1_M, RIG_FAULT_BITS, RIG_KINDS
 from maglev_hil.rig.record import DEFAULT_CAPACITY, ROW_SIZE, RigRecord, pack_row
 from maglev_hil.rig.state import LOCAL_TAG, NEVER, RigStateMachine
+from maglev_hil.rig_faults import fault_names
 from maglev_hil.sensor import SimulatedSensor
 
 #: RK4 sub-step length for real-time intervals: four per millisecond, as the simulator uses.
@@ -391,8 +392,7 @@ class Rig:
         return {
             "state": sm.state.name.lower(),
             "faults": sm.faults,
-            # typeshed: Flag.name is str | None (None for a combination); members have names
-            "fault_names": [f.name.lower() for f in Fault if sm.faults & f],  # type: ignore[union-attr]
+            "fault_names": fault_names(sm.faults),
             "watchdog_ms": sm.watchdog_ms,
             "watchdog": "enforce" if sm.watchdog_acts else "observe",
             "watchdog_trips": sm.watchdog_trips,

@@ -21,13 +21,8 @@ from array import array
 from dataclasses import dataclass, field
 from typing import Any, NamedTuple
 
-from firmware_protocol import (
-    PROTOCOL_VERSION_MAJOR,
-    WATCHDOG_DEFAULT_MS,
-    Fault,
-    RigState,
-    SensorStatus,
-)
+from firmware_protocol import PROTOCOL_VERSION_MAJOR, WATCHDOG_DEFAULT_MS, RigState, SensorStatus
+from maglev_hil.rig_faults import fault_names
 
 #: The protocol version this host speaks; ``open()`` refuses a rig reporting another major.
 PROTOCOL_VERSION = PROTOCOL_VERSION_MAJOR
@@ -143,7 +138,7 @@ def rig_summary(**fields: Any) -> dict[str, Any]:
                         else f"unknown ({state})")
     faults = out["faults"]
     if faults is not None:
-        out["fault_names"] = [n.lower() for f in Fault if faults & f and (n := f.name)]
+        out["fault_names"] = fault_names(faults)
     return out
 
 

@@ -229,6 +229,13 @@ int main(int argc, char **argv)
         return 2;
     }
 
+    /* before the path is printed: whoever reads it may signal the end at once */
+    memset(&sa, 0, sizeof sa);
+    sa.sa_handler = on_signal;
+    sigaction(SIGINT, &sa, NULL);
+    sigaction(SIGTERM, &sa, NULL);
+    signal(SIGPIPE, SIG_IGN);
+
     pty_master = posix_openpt(O_RDWR | O_NOCTTY);
     if (pty_master < 0 || grantpt(pty_master) || unlockpt(pty_master) ||
         (slave_name = ptsname(pty_master)) == NULL) {
@@ -245,12 +252,6 @@ int main(int argc, char **argv)
     fcntl(pty_master, F_SETFL, fcntl(pty_master, F_GETFL) | O_NONBLOCK);
     printf("%s\n", slave_name);
     fflush(stdout);
-
-    memset(&sa, 0, sizeof sa);
-    sa.sa_handler = on_signal;
-    sigaction(SIGINT, &sa, NULL);
-    sigaction(SIGTERM, &sa, NULL);
-    signal(SIGPIPE, SIG_IGN);
 
     mp_rig_init(&rig, &cfg);
     mp_stream_init(&rx);
