@@ -272,8 +272,9 @@ def _rig_constants(rp: PlantConfig) -> dict:
 class RigFamily:
     """N rigs, one per batch column, as factors on the controller's model: the rig's m, a, mu
     and gap b - xi* are the model's times m_scale, a_scale, mu_scale, gap_scale; a constant
-    force force_rel * m_model * g0 along +x1; a coil lag coil_tau_s. Each field is a float
-    or an array of shape (N,). The gap sign is the model's (one sign per batch)."""
+    force force_rel * m_model * g0 along +x1; a coil lag coil_tau_s; the rig's gap sign
+    relative to the model's, sign_rel (+1 the model's, -1 the other: an attracting coil under
+    a printed-sign model). Each field is a float or an array of shape (N,)."""
 
     m_scale: np.ndarray | float = 1.0
     a_scale: np.ndarray | float = 1.0
@@ -281,8 +282,10 @@ class RigFamily:
     gap_scale: np.ndarray | float = 1.0
     force_rel: np.ndarray | float = 0.0
     coil_tau_s: np.ndarray | float = 0.0
+    sign_rel: np.ndarray | float = 1.0
 
-    FIELDS = ("m_scale", "a_scale", "mu_scale", "gap_scale", "force_rel", "coil_tau_s")
+    FIELDS = ("m_scale", "a_scale", "mu_scale", "gap_scale", "force_rel", "coil_tau_s",
+              "sign_rel")
 
     def columns(self, n: int) -> RigFamily:
         """Every field broadcast to an array of n values."""
@@ -297,7 +300,8 @@ class RigFamily:
         m = p.m_kg * np.asarray(self.m_scale, float)
         return {"inv_ma": 1.0 / (m * p.a * np.asarray(self.a_scale, float)),
                 "gap0": p.gap0_m * np.asarray(self.gap_scale, float),
-                "sign": 1.0 if p.gap_sign == "paper" else -1.0,
+                "sign": (1.0 if p.gap_sign == "paper" else -1.0)
+                * np.asarray(self.sign_rel, float),
                 "mu": p.mu * np.asarray(self.mu_scale, float), "g0": p.g0_mps2,
                 "accel": np.asarray(self.force_rel, float) * p.m_kg * p.g0_mps2 / m,
                 "tau": np.asarray(self.coil_tau_s, float)}

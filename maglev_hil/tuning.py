@@ -15,7 +15,8 @@ with the issue's targets as references (FT: 0.27 s, 6e-6 m, 2.32e-6 m; P-PI: 0.2
 candidate that diverges or fails to settle on any member costs PENALTY plus the share of
 such runs (stability on every member is a constraint, not a weight). The family: random
 rigs in the must-show box plus its four hardest corners (largest and smallest input gain,
-with the largest coil lag and either force) on each gap sign.
+with the largest coil lag and either force) on each gap sign of the rig, all under the one
+model the controller is given (its printed sign on an attracting rig is a mismatch too).
 """
 
 from __future__ import annotations
@@ -57,9 +58,9 @@ class Weights:
 
 @dataclass(frozen=True)
 class TuneFamily:
-    """The rigs a candidate is scored on: {RigFamily field: array} per gap sign, seeds."""
+    """The rigs a candidate is scored on: {RigFamily field: array} per rig gap sign, seeds."""
 
-    rigs: dict[GapSign, dict[str, np.ndarray]]  # gap sign -> fields
+    rigs: dict[GapSign, dict[str, np.ndarray]]  # the rigs' gap sign -> fields
     seeds_per_rig: int
     duration_s: float
     window: tuple[float, float]
@@ -95,8 +96,9 @@ def make_family(rigs: int, seed: int, box: dict[str, float], seeds_per_rig: int 
     return TuneFamily(out, seeds_per_rig, duration_s, (0.5 * duration_s, duration_s),
                       f"{n} rigs per gap sign ({rigs} drawn with seed {seed} in the box "
                       f"{box}{' + its 4 hardest corners' if corners else ''}) x "
-                      f"{seeds_per_rig} seed(s) x gap signs {list(signs)}, {duration_s:g} s "
-                      f"runs, residuals over {0.5 * duration_s:g}..{duration_s:g} s")
+                      f"{seeds_per_rig} seed(s) x rig gap signs {list(signs)} (one model), "
+                      f"{duration_s:g} s runs, residuals over "
+                      f"{0.5 * duration_s:g}..{duration_s:g} s")
 
 
 def evaluate(population: np.ndarray, law: str, model: PlantConfig, sensor: SensorConfig,
@@ -120,9 +122,10 @@ def evaluate(population: np.ndarray, law: str, model: PlantConfig, sensor: Senso
         cand = np.repeat(np.arange(c), reps)
         gains = GainArrays(pop[cand, 0], pop[cand, 1], pop[cand, 2], alpha)
         est = {"accel_std": pop[cand, 3], "bias_std": pop[cand, 4]}
-        pc = dataclasses.replace(model, params=dataclasses.replace(model.params,
-                                                                   gap_sign=sign),
-                                 sensor=sensor)
+        # the rig's sign, under the one model the controller is given (a rig's coil may
+        # attract where the model's printed sign repels: the controller must hold both)
+        cols["sign_rel"] = np.full(cand.size, 1.0 if sign == model.params.gap_sign else -1.0)
+        pc = dataclasses.replace(model, sensor=sensor)
         cc = tuned_config("search", law, pop[0], period_s, alpha)
         spec = RunSpec(duration_s=family.duration_s, period_s=period_s,
                        noise_std_m=noise_std_m)
