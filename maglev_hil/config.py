@@ -303,7 +303,8 @@ def _validate(data: Any, schema: Schema, where: str, path: str = "") -> dict[str
         if floaty and isinstance(value, str) and _YAML11_EXP_FLOAT.fullmatch(value.strip()):
             # YAML 1.1 (PyYAML) reads 1e-3 without a dot as a string; everybody means a number
             value = float(value)
-        if isinstance(value, bool) and typ is not bool or not isinstance(value, typ):
+        booly = typ is bool or (isinstance(typ, tuple) and bool in typ)
+        if isinstance(value, bool) and not booly or not isinstance(value, typ):
             tname = typ.__name__ if isinstance(typ, type) else "/".join(t.__name__ for t in typ)
             raise ConfigError(f"{where}: {name}: expected {tname}, got "
                               f"{type(value).__name__} {quote(value)}")
@@ -479,6 +480,8 @@ CONTROLLER_SCHEMA: Schema = {
         "gap_rel": ((float, type(None)), _fraction, None),
         "force_rel": ((float, type(None)), _fraction, None),
         "coil_tau_s": ((float, type(None)), _lag, None),
+        # the rig's coil may attract where the model's sign repels, or the other way
+        "either_gap_sign": ((bool, type(None)), None, None),
     },
     # how the config was made (`maglev-hil tune` writes it); informational
     "tuning": {
@@ -495,7 +498,8 @@ CONTROLLER_SCHEMA: Schema = {
 }
 
 
-UNCERTAINTY_KEYS = ("m_rel", "a_rel", "mu_rel", "gap_rel", "force_rel", "coil_tau_s")
+UNCERTAINTY_KEYS = ("m_rel", "a_rel", "mu_rel", "gap_rel", "force_rel", "coil_tau_s",
+                    "either_gap_sign")
 
 
 @dataclass(frozen=True)

@@ -329,6 +329,10 @@ class FamilyResult:
     final_abs_x1_m: np.ndarray
     diverged_at_s: np.ndarray
     series: dict[str, np.ndarray] = field(default_factory=dict)
+    #: per window of `extents`: (min, max) of the true x1 in it, arrays of shape (N,)
+    x1_extents: list[tuple[np.ndarray, np.ndarray]] = field(default_factory=list)
+    #: per window of `extents`: how often the true x1 crossed the set point in it
+    x1_crossings: list[np.ndarray] = field(default_factory=list)
 
     METRICS = ("settling_time_s", "mean_residual_m", "std_residual_m", "energy_j",
                "overshoot_m", "final_abs_x1_m", "diverged_at_s")
@@ -352,6 +356,7 @@ def simulate_family(
     window: tuple[float, float] = (8.0, 10.0),
     keep: int = 0,
     noise: bool = True,
+    extents: tuple[tuple[float, float], ...] = (),
 ) -> FamilyResult:
     """N closed-loop runs vectorised with numpy, column i on rig i of `rigs` with noise seed
     seeds[i]: the controller and estimator of `cc` on the model `pc`, the disc on a rig that
@@ -361,7 +366,10 @@ def simulate_family(
     column its own gains and Kalman process noise (a tuner's population in one batch).
     Metrics are accumulated as the runs go, so a large family costs no (steps, N) arrays.
     noise=False: noise-free readings (quantised and delayed as the sensor does), with the
-    estimator still tuned to the noise it expects (the pre-arm check).
+    estimator still tuned to the noise it expects. `extents`: time windows (t0, t1) over
+    which the true x1's min and max and its crossings of the set point are kept
+    (`x1_extents`, `x1_crossings`: a limit cycle against a slow approach, for the pre-arm
+    check).
     """
     from maglev_hil.control.estimators import KalmanEstimator
     from maglev_hil.control.ppi import PPIController
@@ -426,6 +434,8 @@ def simulate_family(
     force_k = rk["inv_ma"] * p.m_kg * np.asarray(rigs.m_scale, float)  # 1 / a_rig
     series: dict[str, np.ndarray] = ({k: np.empty((n, keep)) for k in ("x1", "y", "u")}
                                      if keep else {})
+    ext = [(np.full(m, np.inf), np.full(m, -np.inf)) for _ in extents]
+    crossings = [np.zeros(m, dtype=int) for _ in extents]
     for k in range(n):
         bad = alive & ~((np.abs(x1) <= env.x1_m) & (np.abs(x2) <= env.x2_mps))
         if bad.any():
@@ -460,6 +470,11 @@ def simulate_family(
             s2 += y * y
             n_win += 1
         np.maximum(over, side * x1, out=over)
+        for (e0, e1), (lo, hi), cr in zip(extents, ext, crossings, strict=True):
+            if e0 <= t <= e1:
+                np.minimum(lo, x1, out=lo)
+                np.maximum(hi, x1, out=hi)
+                cr += (x1 > 0.0) != (x1_prev > 0.0)
         # the coil force (9) on the rig over this period: 1/(a d^4) times the effective input
         d = rk["gap0"] + rk["sign"] * x1
         d *= d
@@ -481,4 +496,5 @@ def simulate_family(
     if keep:
         series["t"] = np.arange(n) * period
     return FamilyResult(settle_t * nanify, mean * nanify, std * nanify, e * nanify,
-                        over * nanify, np.abs(x1_prev) * nanify, diverged_at, series)
+                        over * nanify, np.abs(x1_prev) * nanify, diverged_at, series,
+                        [(lo * nanify, hi * nanify) for lo, hi in ext], crossings)

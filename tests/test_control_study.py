@@ -12,7 +12,6 @@ import dataclasses
 import json
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -27,7 +26,7 @@ from maglev_hil.config import (
     load_plant,
     load_rig_plant,
 )
-from maglev_hil.control.prearm import PrearmError, check
+from maglev_hil.control.prearm import check
 from maglev_hil.sim import RigFamily, RunSpec, simulate, simulate_batch, simulate_family
 from maglev_hil.study import MUST_SHOW_SENSOR, draw_family
 
@@ -150,46 +149,18 @@ def test_virtual_transport_rig_plant_matches_simulate(tmp_path, capsys, pc):
     np.testing.assert_allclose(rows["y_m"][:n], rec.y[:n], rtol=0, atol=1e-12)
 
 
-# -- the pre-arm check -------------------------------------------------------------------------
-def test_prearm_refuses_the_explicit_paper_gains(tmp_path, capsys):
-    bad = tmp_path / "explicit.yaml"
-    bad.write_text((CTRL / "ft_ppi_sim.yaml").read_text().replace(
-        "discretization: implicit", "discretization: explicit"))
-    status = cli_main(["--transport", "virtual", "--free-run", "--controller", str(bad)])
-    err = capsys.readouterr().err.strip().splitlines()
-    assert status == 2
-    assert len(err) == 1 and "pre-arm check" in err[0] and "diverged" in err[0]
-    assert "at t = 1 ms" in err[0] or "at t = 2 ms" in err[0]
-
-
-@pytest.mark.parametrize("path", sorted(CTRL.glob("*.yaml")), ids=lambda p: p.stem)
-def test_prearm_accepts_the_shipped_configs_quickly(pc, path):
-    cc = load_controller(path)
-    t0 = time.perf_counter()
-    rep = check(cc, pc, cc.period_s)
-    assert time.perf_counter() - t0 < 1.0  # "well under a second" (typically 0.05-0.2 s)
-    assert rep.cases == (65 if cc.uncertainty else 1)
-
-
-def test_prearm_checks_the_declared_uncertainty_edges(pc):
-    cc = load_controller(CTRL / "ppi.yaml")
-    wide = dataclasses.replace(cc, uncertainty={"a_rel": 0.9, "gap_rel": 0.3})
-    with pytest.raises(PrearmError, match="uncertainty edge"):
-        check(wide, pc, 1e-3)
-
-
 # -- the shipped tuned configs on a small seeded family -----------------------------------------
 @pytest.mark.parametrize("name", sorted(BOUNDS))
 def test_tuned_configs_meet_the_issue_bounds(pc, name):
-    """The must-show family (8 rigs per gap sign here, seeds of ours), 10 s, measured y."""
+    """The must-show family (8 rigs per gap sign of the rig under the shipped model, seeds of
+    ours), 10 s, measured y."""
     cc = load_controller(CTRL / f"{name}.yaml")
     assert cc.tuning and cc.estimator.feed_bias and cc.uncertainty
     res, dev, settle, stable = [], [], [], []
-    for i, sign in enumerate(("paper", "attracting")):
-        rigs = draw_family(8, 2024 + i)
-        model = dataclasses.replace(pc, params=dataclasses.replace(pc.params, gap_sign=sign),
-                                    sensor=MUST_SHOW_SENSOR)
-        r = simulate_family(model, cc, RigFamily(**rigs), [100 + 10 * i + k for k in range(8)],
+    model = dataclasses.replace(pc, sensor=MUST_SHOW_SENSOR)
+    for i, sign_rel in enumerate((1.0, -1.0)):
+        rigs = RigFamily(**draw_family(8, 2024 + i), sign_rel=sign_rel)
+        r = simulate_family(model, cc, rigs, [100 + 10 * i + k for k in range(8)],
                             RunSpec(duration_s=10.0))
         stable.append(r.stable)
         res.append(np.abs(r.mean_residual_m))

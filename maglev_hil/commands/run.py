@@ -240,7 +240,12 @@ def _build(args: argparse.Namespace) -> _Parts | int:
         controller: Controller = build_controller(cc, pc, period_s=period_s,
                                                   estimator=estimator)
         from maglev_hil.control.prearm import check as prearm_check
-        prearm_check(cc, pc, period_s)  # PrearmError (a ValueError): one line, exit 2
+        prearm = prearm_check(cc, pc, period_s)  # PrearmError (a ValueError): one line, exit 2
+        if prearm.warnings:  # slow but stable: the run goes ahead, the user is told
+            more = len(prearm.warnings) - 1
+            print(f"maglev-hil: warning: {prearm.warnings[0]}"
+                  + (f" (and {more} more case{'s' if more > 1 else ''})" if more else ""),
+                  file=sys.stderr, flush=True)
         for kind, at in host.items():
             if kind != "host-stall":
                 controller = _WrappedController(controller, kind, at)

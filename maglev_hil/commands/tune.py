@@ -138,6 +138,7 @@ def render(name: str, law: str, best: dict, args: argparse.Namespace, fam, comma
         "uncertainty:   # the family it was tuned on; the pre-arm check simulates its corners",
     ]
     lines += [f"  {k}: {v:g}" for k, v in MUST_SHOW_BOX.items()]
+    lines += ["  either_gap_sign: true   # tuned on rigs of both gap signs under this model"]
     lines += [
         "tuning:",
         "  tool: maglev-hil tune",

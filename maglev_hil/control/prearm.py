@@ -2,17 +2,19 @@
 
 The main job calls `check` while it builds the run, before it touches the rig: the
 controller config, with its estimator, is simulated on the controller's own model (the
-`--plant` config) at the loop's period, from the model's initial state, with noise-free
-readings quantised and delayed as the model's sensor says, for `HORIZON_S`; and, if the
-config declares an `uncertainty:` set, at every corner of that set at once (one vectorised
-batch: the rig's m, a, mu, gap b - xi* at their +- edges, the constant force at +-, the coil
-lag at 0 and at its largest value). A config whose run leaves the model's envelope, or ends
-farther from the set point than it started, is refused: `PrearmError`, one line naming the
-check, the case and the time it diverged; the main job prints it and exits 2. The explicit
-discretization of the paper's gains at 1 ms is the example: it leaves the envelope within
-2 ms.
+`--plant` config) at the loop's period, from the model's initial state, with the readings
+the model's sensor gives (its noise, one seeded draw; its quantisation and delay), for
+`HORIZON_S`; and, if the config declares an `uncertainty:` set, at every corner of that set
+at once (one vectorised batch: the rig's m, a, mu, gap b - xi* at their +- edges, the
+constant force at +-, the coil lag at 0 and at its largest value, and, with
+`either_gap_sign: true`, the rig's coil of either gap sign under the model's).
 
-It costs well under a second (docs/control-study.md gives the measured figures).
+Each case is judged on what a rig would do, not on one sample: it is refused (`PrearmError`,
+one line naming the case; the main job exits 2) if it leaves the model's envelope, if it
+still oscillates about the set point in the last quarter of the horizon with an amplitude
+above `LIMIT_CYCLE_M`, or if it ends neither settled nor approaching the set point. A case
+that settles later than `SLOW_S`, or is still approaching at the horizon, is slow but stable:
+a warning (`PrearmReport.warnings`), not a refusal.
 """
 
 from __future__ import annotations
@@ -25,16 +27,25 @@ import numpy as np
 
 from maglev_hil.config import UNCERTAINTY_KEYS, ControllerConfig, PlantConfig
 
-#: The simulated time of the check [s]: every shipped config settles in < 0.1 s on the model.
-HORIZON_S = 0.3
+#: The simulated time of the check [s]: several times the 0.27 s settling target, long
+#: enough for a limit cycle to show as one (a slow approach looks the same for 0.3 s).
+HORIZON_S = 2.0
+#: An oscillation about the set point larger than this (half its peak to peak) at the
+#: horizon is a limit cycle: refused.
+LIMIT_CYCLE_M = 1.0e-4
+#: Crossings of the set point in the last quarter that make a motion an oscillation.
+OSCILLATION_CROSSINGS = 4
+#: A case that settles later than this is slow: a warning.
+SLOW_S = 0.5
 
 #: uncertainty key -> RigFamily field and how an edge value maps to it
 _EDGE = {"m_rel": "m_scale", "a_rel": "a_scale", "mu_rel": "mu_scale",
-         "gap_rel": "gap_scale", "force_rel": "force_rel", "coil_tau_s": "coil_tau_s"}
+         "gap_rel": "gap_scale", "force_rel": "force_rel", "coil_tau_s": "coil_tau_s",
+         "either_gap_sign": "sign_rel"}
 
 
 class PrearmError(ValueError):
-    """The config diverged on the model: one line (which check, when it diverged)."""
+    """The config would not hold the disc: one line (which case, what it did, when)."""
 
 
 @dataclass(frozen=True)
@@ -44,6 +55,8 @@ class PrearmReport:
     period_s: float
     elapsed_s: float  # wall time of the check
     worst_final_abs_x1_m: float
+    worst_settling_s: float  # nan if some case had not settled at the horizon
+    warnings: tuple[str, ...] = ()  # slow but stable cases, one line each
 
 
 def corners(uncertainty: dict[str, float]) -> list[dict[str, float]]:
@@ -58,6 +71,8 @@ def corners(uncertainty: dict[str, float]) -> list[dict[str, float]]:
             v = uncertainty[k]
             if k == "coil_tau_s":
                 c[_EDGE[k]] = v if sgn > 0 else 0.0
+            elif k == "either_gap_sign":
+                c[_EDGE[k]] = sgn
             elif k == "force_rel":
                 c[_EDGE[k]] = sgn * v
             else:
@@ -75,6 +90,8 @@ def _describe(c: dict[str, float]) -> str:
             v = c[field]
             if key == "coil_tau_s":
                 parts.append(f"coil lag {v * 1e3:g} ms")
+            elif key == "either_gap_sign":
+                parts.append("the model's gap sign" if v > 0 else "the other gap sign")
             elif key == "force_rel":
                 parts.append(f"force {v * 100:+g} % m*g0")
             else:
@@ -85,7 +102,7 @@ def _describe(c: dict[str, float]) -> str:
 def check(cc: ControllerConfig, pc: PlantConfig, period_s: float,
           horizon_s: float = HORIZON_S) -> PrearmReport:
     """Simulate `cc` on the model `pc` at `period_s` (and at its uncertainty set's corners);
-    raises PrearmError if any case diverges."""
+    raises PrearmError on the first case that diverges, keeps a limit cycle or goes nowhere."""
     from maglev_hil.sim import RigFamily, RunSpec, simulate_family
 
     t0 = time.perf_counter()
@@ -93,22 +110,39 @@ def check(cc: ControllerConfig, pc: PlantConfig, period_s: float,
     fam = RigFamily(**{f: np.array([c.get(f, RigFamily.__dataclass_fields__[f].default)
                                     for c in cs], dtype=float) for f in RigFamily.FIELDS})
     spec = RunSpec(duration_s=horizon_s, period_s=period_s)
-    r = simulate_family(pc, cc, fam, [0] * len(cs), spec, window=(horizon_s, horizon_s),
-                        noise=False)
+    late = ((0.5 * horizon_s, 0.75 * horizon_s), (0.75 * horizon_s, horizon_s))
+    r = simulate_family(pc, cc, fam, [0] * len(cs), spec, window=late[1], extents=late)
     name = f"pre-arm check: {cc.name} ({cc.discretization}, T = {period_s * 1e3:g} ms)"
-    div = np.isfinite(r.diverged_at_s)
-    if div.any():
-        i = int(np.nanargmin(np.where(div, r.diverged_at_s, np.nan)))
-        raise PrearmError(f"{name} diverged {_describe(cs[i])}: it left the envelope "
-                          f"|x1| < {pc.envelope.x1_m:g} m, |x2| < {pc.envelope.x2_mps:g} m/s "
-                          f"at t = {r.diverged_at_s[i] * 1e3:.0f} ms of a {horizon_s:g} s "
-                          f"simulation; not arming")
-    # from a start at (or near) the set point, ending within a micrometre of it is no divergence
-    worse = r.final_abs_x1_m > max(abs(pc.x0[0]), 1e-6)
-    if worse.any():
-        i = int(np.argmax(r.final_abs_x1_m))
-        raise PrearmError(f"{name} diverged {_describe(cs[i])}: |x1| = "
-                          f"{r.final_abs_x1_m[i]:.3g} m at {horizon_s:g} s, farther from the "
-                          f"set point than the start; not arming")
+    (lo1, hi1), (lo2, hi2) = r.x1_extents
+    amplitude = 0.5 * (hi2 - lo2)
+    oscillates = r.x1_crossings[1] >= OSCILLATION_CROSSINGS
+    far1 = np.maximum(np.abs(lo1), np.abs(hi1))
+    far2 = np.maximum(np.abs(lo2), np.abs(hi2))
+    settled = np.isfinite(r.settling_time_s)
+    warnings = []
+    for i, c in enumerate(cs):
+        where = f"{name} {_describe(c)}"
+        if np.isfinite(r.diverged_at_s[i]):
+            raise PrearmError(f"{where} diverged: it left the envelope |x1| < "
+                              f"{pc.envelope.x1_m:g} m, |x2| < {pc.envelope.x2_mps:g} m/s at "
+                              f"t = {r.diverged_at_s[i] * 1e3:.0f} ms of a {horizon_s:g} s "
+                              f"simulation; not arming")
+        if oscillates[i] and amplitude[i] > LIMIT_CYCLE_M:
+            raise PrearmError(f"{where} keeps a limit cycle: it still oscillates about the "
+                              f"set point by +-{amplitude[i] * 1e3:.2g} mm after "
+                              f"{0.75 * horizon_s:g} s (refused above "
+                              f"{LIMIT_CYCLE_M * 1e3:g} mm); not arming")
+        if not settled[i]:
+            if far2[i] < far1[i]:
+                warnings.append(f"{where} is slow: still approaching the set point at "
+                                f"{horizon_s:g} s (|x1| = {far2[i] * 1e3:.2g} mm)")
+                continue
+            raise PrearmError(f"{where} does not settle: |x1| up to {far2[i] * 1e3:.2g} mm "
+                              f"after {0.75 * horizon_s:g} s, no nearer the set point than "
+                              f"before; not arming")
+        if r.settling_time_s[i] > SLOW_S:
+            warnings.append(f"{where} is slow: it settles in "
+                            f"{r.settling_time_s[i]:.2f} s (> {SLOW_S:g} s)")
     return PrearmReport(len(cs), horizon_s, period_s, time.perf_counter() - t0,
-                        float(np.max(r.final_abs_x1_m)))
+                        float(np.max(r.final_abs_x1_m)), float(np.max(r.settling_time_s)),
+                        tuple(warnings))
