@@ -11,6 +11,7 @@ model with a 3.75 ms coil lag (docs/control-study.md).
 
     python tools/bench_sign_family.py                 # every pair, 12 + 4 rigs, 2 seeds, 10 s
     python tools/bench_sign_family.py --controller ft_ppi_tuned --plant paper --duration 3
+    python tools/bench_sign_family.py --prearm-only      # the check's time per pair, 3 rounds
 """
 
 from __future__ import annotations
@@ -58,6 +59,26 @@ def _holds_what_it_declares(pc: PlantConfig, cc: ControllerConfig, rows: list[Si
     return bool(r.stable.all())
 
 
+def _time_prearm(controllers: list[str], plants: list[str], rounds: int) -> int:
+    """The check's wall time per pair, each of `rounds` rounds."""
+    print(f"{'controller':18s} {'plant':14s} cases  verdict  wall time per round [s]")
+    for plant in plants:
+        pc = load_plant(CONFIG_DIR / "plant" / f"{plant}.yaml")
+        for name in controllers:
+            cc = load_controller(CONFIG_DIR / "controllers" / f"{name}.yaml")
+            times, verdict, cases = [], "accepts", 0
+            for _ in range(rounds):
+                t0 = time.perf_counter()
+                try:
+                    cases = check(cc, pc, cc.period_s).cases
+                except PrearmError:
+                    verdict = "refuses"
+                times.append(time.perf_counter() - t0)
+            print(f"{name:18s} {plant:14s} {cases:5d}  {verdict:8s} "
+                  + " ".join(f"{t:.2f}" for t in times))
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     p = OneLineParser(description=__doc__.split("\n\n")[0])
     p.add_argument("--controller", action="append", choices=CONTROLLERS,
@@ -68,7 +89,12 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--seeds", type=int, default=2, help="noise seeds per rig (default: 2)")
     p.add_argument("--seed", type=int, default=7, help="the family's draw (default: 7)")
     p.add_argument("--duration", type=positive, default=10.0, help="seconds per run")
+    p.add_argument("--prearm-only", action="store_true",
+                   help="only time the pre-arm check of each pair (--rounds times)")
+    p.add_argument("--rounds", type=int, default=3, help="rounds of --prearm-only")
     args = p.parse_args(argv)
+    if args.prearm_only:
+        return _time_prearm(args.controller or CONTROLLERS, args.plant or PLANTS, args.rounds)
     print(f"rigs: {args.rigs} drawn (seed {args.seed}) + 4 corners per rig gap sign, "
           f"x {args.seeds} seeds, {args.duration:g} s; settling in ms, residuals over the "
           f"second half")

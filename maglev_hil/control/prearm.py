@@ -109,7 +109,9 @@ def check(cc: ControllerConfig, pc: PlantConfig, period_s: float,
     cs = corners(dict(cc.uncertainty))
     fam = RigFamily(**{f: np.array([c.get(f, RigFamily.__dataclass_fields__[f].default)
                                     for c in cs], dtype=float) for f in RigFamily.FIELDS})
-    spec = RunSpec(duration_s=horizon_s, period_s=period_s)
+    # two RK4 steps per period: the plant's own dynamics (38 rad/s open loop; the coil lag
+    # is integrated exactly) need no more to judge stability, and the check is in every start
+    spec = RunSpec(duration_s=horizon_s, period_s=period_s, substeps=2)
     late = ((0.5 * horizon_s, 0.75 * horizon_s), (0.75 * horizon_s, horizon_s))
     r = simulate_family(pc, cc, fam, [0] * len(cs), spec, window=late[1], extents=late)
     name = f"pre-arm check: {cc.name} ({cc.discretization}, T = {period_s * 1e3:g} ms)"
