@@ -559,4 +559,6 @@ def load_controller(path: str | Path) -> ControllerConfig:
 
 
 DEFAULT_PLANT = CONFIG_DIR / "plant" / "paper.yaml"
-DEFAULT_CONTROLLER = CONFIG_DIR / "controllers" / "ft_ppi_tuned.yaml"
+#: P-PI tuned on rigs of both gap signs: of the two tuned laws the one that also holds under
+#: a slew limit, a noise-free quantised sensor and a stalling host (docs/control-study.md)
+DEFAULT_CONTROLLER = CONFIG_DIR / "controllers" / "ppi_tuned.yaml"

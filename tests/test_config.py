@@ -139,9 +139,10 @@ def test_shipped_controllers_have_the_papers_gains(name, k1, k2, k3, alpha):
     assert cc.source == str(SHIPPED[name])
 
 
-def test_default_controller_is_the_tuned_finite_time_one():
-    # issue 11: ft_ppi_tuned beat the experiment's (15) on the control study
-    assert CONTROLLERS / "ft_ppi_tuned.yaml" == DEFAULT_CONTROLLER
+def test_default_controller_is_the_tuned_p_ppi_one():
+    # issue 15: both tuned laws hold rigs of both gap signs; ppi_tuned also a 20 V/s slew
+    # limit, a noise-free quantised sensor and a stalling host (docs/control-study.md)
+    assert CONTROLLERS / "ppi_tuned.yaml" == DEFAULT_CONTROLLER
 
 
 @pytest.mark.parametrize("name", ["ft_ppi_sim", "ft_ppi_experiment", "ppi"])

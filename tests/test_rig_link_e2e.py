@@ -321,13 +321,15 @@ def test_a_second_host_is_refused_arm_on_a_shared_bus_and_the_first_run_goes_on(
     rig's own count of Arm requests shows it refused them either way.) At 250 Hz: the rig
     process relays every frame to both adapters, python-can's slcan parses byte by byte, and
     at 1 kHz on this shared machine the first host's commands could queue past even the
-    250 ms watchdog; the refusal is the same at any rate."""
+    250 ms watchdog; the refusal is the same at any rate. The paper's (15): the tuned
+    configs declare their uncertainty at 1 ms, and the pre-arm check refuses them at 4 ms."""
     safety = tmp_path / "shared-250hz.yaml"  # the shared machine's, in 4 ms cycles
     safety.write_text("sensor:\n  max_frame_age_s: 0.1\n  timeout_frames: 50\n")
     first, rig, second, out = _first_and_second(
         "can", ["--slcan-pty", "--hosts", "2", "--plant", str(resting_rig_plant),
                 "--rate-hz", "250"], 2,
-        ("--watchdog-ms", "250", "--safety", str(safety), "--rate-hz", "250"))
+        ("--watchdog-ms", "250", "--safety", str(safety), "--rate-hz", "250",
+         "--controller", "ft_ppi_experiment"))
     assert first.returncode == 0, first.stderr
     assert second.returncode == exitcodes.TRANSPORT_ERROR, second.stderr
     [line] = error_lines(second.stderr)

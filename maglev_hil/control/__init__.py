@@ -7,6 +7,8 @@ nothing of them).
 
 from __future__ import annotations
 
+import math
+
 from maglev_hil.config import ControllerConfig, PlantConfig
 from maglev_hil.control.estimators import Estimator, make_estimator
 from maglev_hil.control.ppi import PPIController
@@ -46,10 +48,14 @@ def build_estimator(
     period_s: float | None = None,
     noise_std_m: float | None = None,
 ) -> Estimator:
-    """The velocity estimator of a config, tuned to the sensor noise it will see (and, for the
-    Kalman filter, aware of the sensor delay the plant config declares)."""
+    """The velocity estimator of a config, tuned to the sensor noise it will see, quantisation
+    included (and, for the Kalman filter, aware of the sensor delay the plant config
+    declares)."""
     e = cc.estimator
     sigma = pc.sensor.noise_std_m if noise_std_m is None else noise_std_m
+    # a quantiser's error is measurement noise too (uniform, q^2 / 12): a filter told a
+    # noise-free, quantised sensor is exact would chase its steps
+    sigma = math.hypot(sigma, pc.sensor.quantization_m / math.sqrt(12.0))
     opts = {"tau_s": e.tau_s} if e.kind == "dirty" else {
         "accel_std": e.accel_std, "bias_std": e.bias_std,
         "delay_samples": pc.sensor.delay_samples}
