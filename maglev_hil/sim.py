@@ -115,12 +115,15 @@ def _steps(spec: RunSpec) -> int:
 
 
 def simulate(pc: PlantConfig, cc: ControllerConfig, spec: RunSpec | None = None,
-             rig: PlantConfig | None = None) -> SimRecord:
+             rig: PlantConfig | None = None, excitation: np.ndarray | None = None
+             ) -> SimRecord:
     """One closed-loop run on plain floats (the same objects the real-time loop uses).
 
     `pc` is the controller's and estimator's model; `rig` (a `config.load_rig_plant` file)
     the plant the disc obeys, with its own sensor, coil lag and disturbance force (None:
-    the model itself). The initial state and the envelope are the model's."""
+    the model itself). The initial state and the envelope are the model's. `excitation`
+    (volts per sample, for system identification) is added to the controller's output
+    before the input bounds; the estimator is told the input actually applied."""
     spec = (spec or RunSpec()).resolved(pc, cc)
     p, env = pc.params, pc.envelope
     period, sub = spec.period_s, spec.substeps
@@ -152,6 +155,8 @@ def simulate(pc: PlantConfig, cc: ControllerConfig, spec: RunSpec | None = None,
         if true_fb:
             xh, vh = x1, x2
         u = ctrl.update(xh, vh)
+        if excitation is not None and k < excitation.size:
+            u = min(max(u + float(excitation[k]), p.u_min), p.u_max)
         t_[k], x1_[k], x2_[k], y_[k], xh_[k], vh_[k], u_[k], z_[k] = (
             k * period, x1, x2, y, xh, vh, u, ctrl.z)
         if plain:

@@ -1,0 +1,492 @@
+"""Identification of a rig from a closed-loop record: what `maglev-hil identify` estimates.
+
+The rig is model (10) with a first-order coil lag, a constant force and a sensor delay, the
+same plant `plant.advance_rig` integrates:
+
+    x2' = -mu x2 - g0 + accel + ue / (m a d(x1)^4),  tau ue' = u - ue,  y_k = x1_{k-delay} + noise
+
+From the record's commanded voltage u and measured position y this fits, with
+scipy.optimize.least_squares, the coil constant (as 1/(m a)), the gap b - xi*, mu, the extra
+acceleration and tau by **multiple shooting**: the record is cut into short segments
+(SEGMENT_S), each simulated from its own initial state (x1, x2: fitted too) under the
+recorded input. Short segments keep the attracting sign, open-loop unstable, well posed;
+the exact lag filter of u gives each segment its initial coil state. The gap sign and the
+delay are discrete: every combination is fitted and the smallest residual wins (the margin
+is reported as a chi-square difference). The sensor noise sigma is the residual's RMS
+corrected for the fitted parameters, and each continuous parameter's uncertainty comes from
+the Jacobian at the solution, sigma^2 (J^T J)^-1 (white residuals assumed: no process
+noise in the fit's model).
+
+The mass is not identifiable: only 1/(m a) enters the input term and F/m the force term.
+It is taken as known (weighed) from the plant config, or `mass_kg`; a and the force follow
+from it, and a mass error e moves a by -e (m a is what is measured).
+
+Functions here take plain arrays and a PlantConfig; reading files other than .npz / .csv
+and the command line are `maglev_hil.commands.identify`'s.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from maglev_hil import records
+from maglev_hil.config import PlantConfig
+from maglev_hil.plant import GapSign, advance_rig
+
+#: length of one multiple-shooting segment [s]: short enough that the attracting sign's
+#: open-loop growth (e-folding ~26 ms on Table I) stays modest, long enough that the two
+#: initial states per segment cost little (2 % of the samples at 1 kHz)
+SEGMENT_S = 0.1
+#: RK4 steps per period in the fit (measured: 1 step differs from the simulator's 4 by
+#: < 1e-9 m over a segment, far below any sensor noise)
+FIT_SUBSTEPS = 1
+#: samples dropped at the record's start (the first reading of a delayed sensor is undelayed)
+SKIP_SAMPLES = 1
+#: the declared uncertainty range is the estimate +- this many standard deviations...
+RANGE_SIGMAS = 3.0
+#: ... but never narrower than this relative margin (the fit's figures assume the model holds)
+RANGE_FLOOR = 0.02
+
+_GLOBAL = ("c_rel", "gap_rel", "mu", "accel", "tau_ms")
+_LOWER = np.array([0.2, 0.5, 0.0, -5.0, 0.0])
+_UPPER = np.array([5.0, 2.0, 100.0, 5.0, 20.0])
+#: forward-difference steps of the global parameters and of a segment's x1 [mm], x2 [m/s]
+_STEP = np.array([1e-6, 1e-6, 1e-5, 1e-5, 1e-4])
+_STATE_STEP = (1e-6, 1e-6)
+_UM = 1e6  # residuals in micrometres
+#: least_squares' tolerances: a relative cost change of 2e-6 is ~0.01 unit of chi-square
+#: for 1e4 samples (a parameter moves < 0.1 of its standard deviation); tighter buys
+#: nothing but iterations
+FTOL = 2e-6
+#: function evaluations per fit at most (a fit from the model converges in 20-60)
+MAX_NFEV = 200
+#: the first pass fits every STAGE1_EVERY-th segment (a quarter of the cost per
+#: iteration, or less); the second pass starts from its result on every segment
+STAGE1_EVERY = 4
+#: after the first pass, candidates within this chi-square margin of the best are refined
+REFINE_MARGIN = 50.0
+
+
+class RecordError(ValueError):
+    """A record that cannot be identified from: one line naming the file."""
+
+
+@dataclass(frozen=True)
+class Record:
+    """The series identification needs: sample times [s], readings y [m], commands u [V]."""
+
+    t: np.ndarray
+    y: np.ndarray
+    u: np.ndarray
+    source: str = "<arrays>"
+
+    @property
+    def period_s(self) -> float:
+        return float(np.median(np.diff(self.t)))
+
+
+def load_record(path: str | Path) -> Record:
+    """A recording as written by the main job's --log or `simulate --out` (.npz or .csv of the
+    record schema, `maglev_hil.records`), or an .npz with arrays t, y, u at the least."""
+    p = Path(path)
+    if not p.is_file():
+        raise RecordError(f"{p}: no such file" if not p.exists() else f"{p}: not a file")
+    suffix = p.suffix.lower()
+    try:
+        if suffix == ".npz":
+            with np.load(p, allow_pickle=False) as d:
+                keys = set(d.files)
+                if {"t_s", "y_m", "u_cmd_v"} <= keys and set(records.NAMES) <= keys:
+                    return record_from_rows(records.load(p), str(p))
+                if {"t", "y", "u"} <= keys:
+                    return _checked(d["t"], d["y"], d["u"], str(p))
+                raise RecordError(f"{p}: neither a maglev-hil record nor an .npz with arrays "
+                                  f"t, y, u (it has: {', '.join(sorted(keys)[:8])})")
+        if suffix == ".csv":
+            return record_from_rows(records.load(p), str(p))
+    except RecordError:
+        raise
+    except (OSError, ValueError, KeyError, EOFError) as exc:
+        detail = " ".join(str(exc).split())[:120] or type(exc).__name__
+        raise RecordError(f"{p}: cannot read: {detail}") from None
+    raise RecordError(f"{p}: unknown format {p.suffix!r} (use .npz, .csv or .rrd)")
+
+
+def record_from_rows(rows: np.ndarray, source: str) -> Record:
+    """The armed cycles of a record (`records.DTYPE` rows) that carry a reading: the final
+    safe command and dry-run cycles (enable off) are left out."""
+    keep = rows["enable"] & ((rows["flags"] & records.FLAG_FINAL) == 0)
+    keep &= np.isfinite(rows["y_m"]) & np.isfinite(rows["u_cmd_v"])
+    return _checked(rows["t_s"][keep], rows["y_m"][keep], rows["u_cmd_v"][keep], source)
+
+
+def _checked(t: Any, y: Any, u: Any, source: str) -> Record:
+    try:
+        t, y, u = (np.asarray(v, dtype=float).ravel() for v in (t, y, u))
+    except (TypeError, ValueError):
+        raise RecordError(f"{source}: t, y, u must be numeric arrays") from None
+    if not t.size == y.size == u.size:
+        raise RecordError(f"{source}: t, y, u differ in length ({t.size}, {y.size}, {u.size})")
+    ok = np.isfinite(t) & np.isfinite(y) & np.isfinite(u)
+    t, y, u = t[ok], y[ok], u[ok]
+    if t.size < 200:
+        raise RecordError(f"{source}: {t.size} usable samples; identification needs at least "
+                          "200 (0.2 s at 1 kHz) of an armed run")
+    if not np.all(np.diff(t) > 0.0):
+        raise RecordError(f"{source}: sample times are not increasing")
+    return Record(t, y, u, source)
+
+
+@dataclass(frozen=True)
+class Estimate:
+    value: float
+    std: float  # one standard deviation
+
+
+@dataclass(frozen=True)
+class Identified:
+    """The rig as identified; `fits` holds every (gap sign, delay) candidate's residual."""
+
+    gap_sign: GapSign
+    delay_samples: int
+    a: Estimate
+    b_m: Estimate
+    mu: Estimate
+    coil_tau_s: Estimate
+    accel_mps2: Estimate
+    force_n: Estimate
+    noise_std_m: Estimate
+    input_gain: Estimate  # l at the set point, 1/(m a (b - xi*)^4)
+    m_kg: float  # taken as known
+    period_s: float
+    samples: int
+    segments: int
+    fits: dict[str, float] = field(default_factory=dict)  # "paper/0" -> residual RMS [m]
+    margins: dict[str, float] = field(default_factory=dict)  # sign/delay: chi-square margin
+    source: str = ""
+    elapsed_s: float = 0.0
+
+    def as_dict(self) -> dict[str, Any]:
+        """A JSON-ready dict: each estimate as {value, std}."""
+        out: dict[str, Any] = {}
+        for k, v in self.__dict__.items():
+            out[k] = {"value": v.value, "std": v.std} if isinstance(v, Estimate) else v
+        return out
+
+
+# -- the model over segments, vectorised over parameter sets and segments ----------------------
+@dataclass(frozen=True)
+class _Problem:
+    """A record cut into segments for one (gap sign, delay) candidate."""
+
+    pc: PlantConfig
+    sign: float
+    delay: int
+    period: float
+    u: np.ndarray  # whole record
+    starts: np.ndarray  # (S,) first sample of each segment
+    length: int  # samples per segment
+    y_seg: np.ndarray  # (S, L) the readings each segment's x1 is compared with [m]
+    u_seg: np.ndarray  # (L, S) the command held over each step
+
+    @property
+    def n_seg(self) -> int:
+        return int(self.starts.size)
+
+
+def _segments(rec: Record, delay: int, length: int) -> np.ndarray:
+    """First samples of the segments: runs of evenly spaced samples (a skipped cycle or a
+    gap in the log ends a run), cut into pieces of `length` samples; a short tail is dropped."""
+    t = rec.t
+    period = rec.period_s
+    even = np.abs(np.diff(t) - period) <= 0.1 * period
+    starts: list[int] = []
+    k, n = SKIP_SAMPLES, t.size
+    while k + length + delay <= n:
+        window = even[k:k + length + delay - 1]
+        if window.all():
+            starts.append(k)
+            k += length
+        else:
+            k += int(np.flatnonzero(~window)[-1]) + 1
+    return np.asarray(starts, dtype=int)
+
+
+def _problem(rec: Record, pc: PlantConfig, sign: GapSign, delay: int,
+             segment_s: float, every: int = 1) -> _Problem:
+    period = rec.period_s
+    length = max(10, int(round(segment_s / period)))
+    starts = _segments(rec, delay, length)[::every]
+    if starts.size < 2:
+        raise RecordError(f"{rec.source}: fewer than 2 evenly sampled segments of "
+                          f"{length} samples; a longer record is needed")
+    idx = starts[:, None] + np.arange(length)[None, :]
+    return _Problem(pc, 1.0 if sign == "paper" else -1.0, delay, period, rec.u, starts,
+                    length, rec.y[idx + delay], np.ascontiguousarray(rec.u[idx].T))
+
+
+def _lag_states(u: np.ndarray, tau: float, period: float) -> np.ndarray:
+    """The coil's effective input at every sample: the exact ZOH response of the first-order
+    lag, from 0 at the record's start (as advance_rig integrates it)."""
+    from scipy.signal import lfilter
+
+    if tau <= 0.0:
+        return u.copy()
+    e = math.exp(-period / tau)
+    return lfilter([0.0, 1.0 - e], [1.0, -e], u)
+
+
+def _simulate(pr: _Problem, theta: np.ndarray, x1_0: np.ndarray, x2_0: np.ndarray
+              ) -> np.ndarray:
+    """x1 [m] of every segment for P parameter sets: theta (P, 5), x1_0 / x2_0 (P, S) in
+    mm and m/s; returns (P, S, L)."""
+    p = pr.pc.params
+    n_p, n_s = x1_0.shape
+    c0 = 1.0 / (p.m_kg * p.a)
+
+    def per_column(v: np.ndarray) -> np.ndarray:
+        return np.repeat(v, n_s)
+
+    tau = np.maximum(theta[:, 4], 0.0) * 1e-3
+    ue = np.concatenate([_lag_states(pr.u, float(tk), pr.period)[pr.starts] for tk in tau])
+    kw = {"inv_ma": per_column(c0 * theta[:, 0]), "gap0": per_column(p.gap0_m * theta[:, 1]),
+          "sign": pr.sign, "mu": per_column(theta[:, 2]), "g0": p.g0_mps2,
+          "accel": per_column(theta[:, 3]), "tau": per_column(tau)}
+    x1 = x1_0.ravel() * 1e-3
+    x2 = x2_0.ravel().copy()
+    out = np.empty((pr.length, n_p * n_s))
+    u_seg = np.tile(pr.u_seg, (1, n_p))
+    with np.errstate(all="ignore"):
+        for i in range(pr.length):
+            out[i] = x1
+            x1, x2, ue = advance_rig(x1, x2, ue, u_seg[i], pr.period, substeps=FIT_SUBSTEPS,
+                                     **kw)
+    return out.T.reshape(n_p, n_s, pr.length)
+
+
+def _residuals(pr: _Problem, x1: np.ndarray) -> np.ndarray:
+    """(P, S*L) residuals in micrometres; a blown-up simulation is a large finite residual."""
+    r = (x1 - pr.y_seg[None]) * _UM
+    r = np.nan_to_num(r, nan=1e4, posinf=1e4, neginf=-1e4)
+    return np.clip(r, -1e4, 1e4).reshape(x1.shape[0], -1)
+
+
+def _split(pr: _Problem, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    s = pr.n_seg
+    return x[:5], x[5:5 + s], x[5 + s:]
+
+
+def _fun(pr: _Problem, x: np.ndarray) -> np.ndarray:
+    g, s1, s2 = _split(pr, x)
+    return _residuals(pr, _simulate(pr, g[None], s1[None], s2[None]))[0]
+
+
+def _jac(pr: _Problem, x: np.ndarray) -> np.ndarray:
+    """Forward differences in one batched simulation: a member per global parameter, and
+    one per state component that moves every segment's state at once (a segment's
+    residuals depend on its own initial state only)."""
+    g, s1, s2 = _split(pr, x)
+    n_s, n_l = pr.n_seg, pr.length
+    g = g.copy()
+    g[4] = max(g[4], 0.0)  # the lag's derivative is taken at tau >= 0 (the model clamps it)
+    steps = _STEP
+    thetas = np.tile(g, (8, 1))
+    thetas[1:6] += np.diag(steps)
+    x1s, x2s = np.tile(s1, (8, 1)), np.tile(s2, (8, 1))
+    x1s[6] += _STATE_STEP[0]
+    x2s[7] += _STATE_STEP[1]
+    r = _residuals(pr, _simulate(pr, thetas, x1s, x2s))
+    from scipy.sparse import csr_matrix
+
+    d = r[1:] - r[0]
+    n_r = n_s * n_l
+    rows = np.arange(n_r)
+    seg = np.repeat(np.arange(n_s), n_l)
+    data = np.concatenate([(d[:5] / steps[:, None]).T, (d[5] / _STATE_STEP[0])[:, None],
+                           (d[6] / _STATE_STEP[1])[:, None]], axis=1)
+    cols = np.concatenate([np.tile(np.arange(5), (n_r, 1)), (5 + seg)[:, None],
+                           (5 + n_s + seg)[:, None]], axis=1)
+    return csr_matrix((data.ravel(), (np.repeat(rows, 7), cols.ravel())),
+                      shape=(n_r, 5 + 2 * n_s)).toarray()
+
+
+def _initial_states(pr: _Problem) -> tuple[np.ndarray, np.ndarray]:
+    """Each segment's x1 [mm] and x2 [m/s] from a straight line through its first readings."""
+    n = min(10, pr.length)
+    tt = np.arange(n) * pr.period
+    slope, icept = np.polyfit(tt, pr.y_seg[:, :n].T, 1)
+    return icept * 1e3, slope
+
+
+def _fit_states(pr: _Problem, g: np.ndarray, x1_0: np.ndarray, x2_0: np.ndarray,
+                passes: int = 2) -> tuple[np.ndarray, np.ndarray]:
+    """Each segment's initial state for the globals g, by linear least squares on the
+    segment's sensitivity to its state (the response is nearly linear in it): a start for
+    the joint fit that is far better than the readings' slope when the noise is large."""
+    h1, h2 = _STATE_STEP
+    for _ in range(passes):
+        x1s = np.stack([x1_0, x1_0 + h1, x1_0])
+        x2s = np.stack([x2_0, x2_0, x2_0 + h2])
+        r = _residuals(pr, _simulate(pr, np.tile(g, (3, 1)), x1s, x2s))
+        r = r.reshape(3, pr.n_seg, pr.length)
+        d1, d2 = (r[1] - r[0]) / h1, (r[2] - r[0]) / h2
+        a11, a12, a22 = (d1 * d1).sum(1), (d1 * d2).sum(1), (d2 * d2).sum(1)
+        b1, b2 = (d1 * r[0]).sum(1), (d2 * r[0]).sum(1)
+        det = a11 * a22 - a12 * a12
+        ok = det > 1e-12 * np.maximum(a11 * a22, 1e-300)
+        det = np.where(ok, det, 1.0)
+        x1_0 = x1_0 - np.where(ok, (a22 * b1 - a12 * b2) / det, 0.0)
+        x2_0 = x2_0 - np.where(ok, (a11 * b2 - a12 * b1) / det, 0.0)
+    return x1_0, x2_0
+
+
+@dataclass(frozen=True)
+class _Fit:
+    sign: GapSign
+    delay: int
+    x: np.ndarray
+    ssr: float  # sum of squared residuals [um^2]
+    dof: int
+    cov: np.ndarray  # (5, 5) of the global parameters, scaled units
+    n_seg: int
+
+
+def _fit(rec: Record, pc: PlantConfig, sign: GapSign, delay: int, segment_s: float,
+         every: int = 1, start: np.ndarray | None = None) -> _Fit:
+    """One candidate fitted by Levenberg-Marquardt (MINPACK) from the model's parameters (or
+    `start`), on every `every`-th segment. The lag is the only bounded parameter; the
+    model clamps it at 0, and the fit reports a negative optimum as 0."""
+    from scipy.optimize import least_squares
+
+    pr = _problem(rec, pc, sign, delay, segment_s, every)
+    g = np.array([1.0, 1.0, pc.params.mu, 0.0, 0.5]) if start is None else start
+    x1_0, x2_0 = _fit_states(pr, g, *_initial_states(pr))
+    res = least_squares(lambda x: _fun(pr, x), np.concatenate([g, x1_0, x2_0]),
+                        jac=lambda x: _jac(pr, x), method="lm", x_scale="jac",
+                        max_nfev=MAX_NFEV, ftol=FTOL, xtol=FTOL, gtol=FTOL)
+    x = res.x.copy()
+    x[4] = max(x[4], 0.0)
+    dof = res.fun.size - x.size
+    ssr = float(res.fun @ res.fun)
+    jac = np.asarray(res.jac)
+    cov_all = np.linalg.pinv(jac.T @ jac) * (ssr / dof)
+    return _Fit(sign, delay, x, ssr, dof, cov_all[:5, :5], pr.n_seg)
+
+
+def identify(rec: Record, pc: PlantConfig, *, mass_kg: float | None = None,
+             signs: tuple[GapSign, ...] = ("paper", "attracting"),
+             delays: tuple[int, ...] = (0, 1), segment_s: float = SEGMENT_S,
+             log: Callable[[str], None] | None = None) -> Identified:
+    """Fit every (gap sign, delay) candidate to `rec` and keep the best.
+
+    `pc` gives what is taken as known (g0, xi*, the mass unless `mass_kg`) and the starting
+    point (a, b, mu); its own gap sign and sensor are not used."""
+    import dataclasses
+
+    t0 = time.perf_counter()
+    if mass_kg is not None:
+        pc = dataclasses.replace(pc, params=dataclasses.replace(pc.params, m_kg=mass_kg))
+    cands = [(s, d) for s in signs for d in delays]
+    n_seg = _problem(rec, pc, signs[0], max(delays), segment_s).n_seg
+    every = min(STAGE1_EVERY, n_seg // 8) if len(cands) > 1 else 1
+
+    def fit_all(todo: list[tuple[GapSign, int]], stage: str, every: int,
+                starts: dict[tuple[GapSign, int], np.ndarray]) -> list[_Fit]:
+        out = []
+        for i, (sign, delay) in enumerate(todo, 1):
+            if log is not None:
+                log(f"{stage}: gap sign {sign}, delay {delay} ({i}/{len(todo)}, "
+                    f"{time.perf_counter() - t0:.1f} s)")
+            out.append(_fit(rec, pc, sign, delay, segment_s, every, starts.get((sign, delay))))
+        return out
+
+    if every > 1:
+        first = fit_all(cands, f"first pass on 1/{every} of the record", every, {})
+        lead = min(first, key=lambda f: f.ssr)
+        var1 = lead.ssr / lead.dof
+        close = [f for f in first if (f.ssr - lead.ssr) / var1 <= REFINE_MARGIN]
+        # the other candidates keep their first-pass figures, scaled to the whole record
+        fits = fit_all([(f.sign, f.delay) for f in close], "whole record", 1,
+                       {(f.sign, f.delay): f.x[:5] for f in close})
+        scale = n_seg / max(lead.n_seg, 1)
+        fits += [dataclasses.replace(f, ssr=f.ssr * scale, dof=int(f.dof * scale))
+                 for f in first if not any(f is c for c in close)]
+    else:
+        fits = fit_all(cands, "fitting", 1, {})
+    best = min(fits, key=lambda f: f.ssr)
+    var = best.ssr / best.dof
+
+    def margin(alts: list[_Fit]) -> float:
+        return min((f.ssr - best.ssr) / var for f in alts) if alts else math.inf
+
+    margins = {"gap_sign": margin([f for f in fits if f.sign != best.sign]),
+               "delay": margin([f for f in fits if f.sign == best.sign
+                                and f.delay != best.delay])}
+    return _result(best, pc, rec, fits, margins, time.perf_counter() - t0)
+
+
+def _result(best: _Fit, pc: PlantConfig, rec: Record, fits: list[_Fit],
+            margins: dict[str, float], elapsed: float) -> Identified:
+    p = pc.params
+    x, cov = best.x, best.cov
+    sd = np.sqrt(np.maximum(np.diag(cov), 0.0))
+    c_rel, gap_rel, mu, accel, tau_ms = (float(v) for v in x[:5])
+    a = p.a / c_rel
+    gap0 = p.gap0_m * gap_rel
+    sigma = math.sqrt(best.ssr / best.dof) / _UM
+    m = p.m_kg
+    # l = c / gap0^4: relative variance from c and gap with their covariance
+    rel_l = math.sqrt(max(cov[0, 0] / c_rel**2 + 16 * cov[1, 1] / gap_rel**2
+                          - 8 * cov[0, 1] / (c_rel * gap_rel), 0.0))
+    l_value = 1.0 / (m * a * gap0**4)
+    n_res = best.dof + x.size
+    return Identified(
+        gap_sign=best.sign, delay_samples=best.delay,
+        a=Estimate(a, a * sd[0] / c_rel),
+        b_m=Estimate(p.xi_star_m + gap0, p.gap0_m * sd[1]),
+        mu=Estimate(mu, float(sd[2])),
+        coil_tau_s=Estimate(tau_ms * 1e-3, float(sd[4]) * 1e-3),
+        accel_mps2=Estimate(accel, float(sd[3])),
+        force_n=Estimate(m * accel, m * float(sd[3])),
+        noise_std_m=Estimate(sigma, sigma / math.sqrt(2.0 * best.dof)),
+        input_gain=Estimate(l_value, l_value * rel_l),
+        m_kg=m, period_s=rec.period_s, samples=n_res, segments=best.n_seg,
+        fits={f"{f.sign}/{f.delay}": math.sqrt(f.ssr / f.dof) / _UM for f in fits},
+        margins=margins, source=rec.source, elapsed_s=elapsed)
+
+
+def prbs(n: int, amplitude_v: float, seed: int, hold: int = 1) -> np.ndarray:
+    """A bounded pseudo-random binary excitation: +-amplitude_v, a new random sign every
+    `hold` samples (hold 1: a flat spectrum up to the Nyquist frequency, which separates a
+    sample of sensor delay from a coil lag)."""
+    rng = np.random.default_rng(seed)
+    signs = np.where(rng.random(-(-n // hold)) < 0.5, -1.0, 1.0)
+    return amplitude_v * np.repeat(signs, hold)[:n]
+
+
+# -- output: a plant config, a rig file, a declared uncertainty set -----------------------------
+def uncertainty_set(r: Identified) -> dict[str, float]:
+    """The declared range, in the keys of a controller config's `uncertainty:` section,
+    relative to the identified model: each estimate +- RANGE_SIGMAS standard deviations (at
+    least RANGE_FLOOR). The mass is taken as known (m_rel 0: its error is in a_rel); the
+    force and the coil lag are not in model (10), so their range reaches from 0 past the
+    estimate."""
+
+    def rel(e: Estimate) -> float:
+        v = abs(e.value)
+        return min(max(RANGE_SIGMAS * e.std / v if v > 0 else 1.0, RANGE_FLOOR), 0.99)
+
+    g0 = 9.80665
+    gap0 = r.b_m.value - (r.b_m.value - r.b_m.value)  # b's std is the gap's std
+    gap_rel = min(max(RANGE_SIGMAS * r.b_m.std / max(gap0, 1e-12), RANGE_FLOOR), 0.99)
+    return {"m_rel": 0.0, "a_rel": rel(r.a), "mu_rel": rel(r.mu), "gap_rel": gap_rel,
+            "force_rel": min(abs(r.accel_mps2.value) / g0
+                             + RANGE_SIGMAS * r.accel_mps2.std / g0, 0.99),
+            "coil_tau_s": min(r.coil_tau_s.value + RANGE_SIGMAS * r.coil_tau_s.std, 1.0)}
