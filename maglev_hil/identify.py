@@ -65,7 +65,9 @@ _UM = 1e6  # residuals in micrometres
 #: for 1e4 samples (a parameter moves < 0.1 of its standard deviation); tighter buys
 #: nothing but iterations
 FTOL = 2e-6
-#: function evaluations per fit at most (a fit from the model converges in 20-60)
+#: function evaluations per fit at most: a first pass from the model converges in 20-60
+#: (a wrong candidate may never: it is cut short, and loses anyway), a second pass in fewer
+MAX_NFEV_FIRST = 80
 MAX_NFEV = 200
 #: the first pass fits every STAGE1_EVERY-th segment (a quarter of the cost per
 #: iteration, or less); the second pass starts from its result on every segment
@@ -165,6 +167,7 @@ class Identified:
     noise_std_m: Estimate
     input_gain: Estimate  # l at the set point, 1/(m a (b - xi*)^4)
     m_kg: float  # taken as known
+    xi_star_m: float  # known: the set point
     period_s: float
     samples: int
     segments: int
@@ -178,6 +181,7 @@ class Identified:
         out: dict[str, Any] = {}
         for k, v in self.__dict__.items():
             out[k] = {"value": v.value, "std": v.std} if isinstance(v, Estimate) else v
+        out["margins"] = {k: v if math.isfinite(v) else None for k, v in self.margins.items()}
         return out
 
 
@@ -359,7 +363,7 @@ class _Fit:
 
 
 def _fit(rec: Record, pc: PlantConfig, sign: GapSign, delay: int, segment_s: float,
-         every: int = 1, start: np.ndarray | None = None) -> _Fit:
+         every: int = 1, start: np.ndarray | None = None, max_nfev: int = MAX_NFEV) -> _Fit:
     """One candidate fitted by Levenberg-Marquardt (MINPACK) from the model's parameters (or
     `start`), on every `every`-th segment. The lag is the only bounded parameter; the
     model clamps it at 0, and the fit reports a negative optimum as 0."""
@@ -370,7 +374,7 @@ def _fit(rec: Record, pc: PlantConfig, sign: GapSign, delay: int, segment_s: flo
     x1_0, x2_0 = _fit_states(pr, g, *_initial_states(pr))
     res = least_squares(lambda x: _fun(pr, x), np.concatenate([g, x1_0, x2_0]),
                         jac=lambda x: _jac(pr, x), method="lm", x_scale="jac",
-                        max_nfev=MAX_NFEV, ftol=FTOL, xtol=FTOL, gtol=FTOL)
+                        max_nfev=max_nfev, ftol=FTOL, xtol=FTOL, gtol=FTOL)
     x = res.x.copy()
     x[4] = max(x[4], 0.0)
     dof = res.fun.size - x.size
@@ -398,17 +402,20 @@ def identify(rec: Record, pc: PlantConfig, *, mass_kg: float | None = None,
     every = min(STAGE1_EVERY, n_seg // 8) if len(cands) > 1 else 1
 
     def fit_all(todo: list[tuple[GapSign, int]], stage: str, every: int,
-                starts: dict[tuple[GapSign, int], np.ndarray]) -> list[_Fit]:
+                starts: dict[tuple[GapSign, int], np.ndarray],
+                max_nfev: int = MAX_NFEV) -> list[_Fit]:
         out = []
         for i, (sign, delay) in enumerate(todo, 1):
             if log is not None:
                 log(f"{stage}: gap sign {sign}, delay {delay} ({i}/{len(todo)}, "
                     f"{time.perf_counter() - t0:.1f} s)")
-            out.append(_fit(rec, pc, sign, delay, segment_s, every, starts.get((sign, delay))))
+            out.append(_fit(rec, pc, sign, delay, segment_s, every, starts.get((sign, delay)),
+                            max_nfev))
         return out
 
     if every > 1:
-        first = fit_all(cands, f"first pass on 1/{every} of the record", every, {})
+        first = fit_all(cands, f"first pass on 1/{every} of the record", every, {},
+                        MAX_NFEV_FIRST)
         lead = min(first, key=lambda f: f.ssr)
         var1 = lead.ssr / lead.dof
         close = [f for f in first if (f.ssr - lead.ssr) / var1 <= REFINE_MARGIN]
@@ -457,7 +464,7 @@ def _result(best: _Fit, pc: PlantConfig, rec: Record, fits: list[_Fit],
         force_n=Estimate(m * accel, m * float(sd[3])),
         noise_std_m=Estimate(sigma, sigma / math.sqrt(2.0 * best.dof)),
         input_gain=Estimate(l_value, l_value * rel_l),
-        m_kg=m, period_s=rec.period_s, samples=n_res, segments=best.n_seg,
+        m_kg=m, xi_star_m=p.xi_star_m, period_s=rec.period_s, samples=n_res, segments=best.n_seg,
         fits={f"{f.sign}/{f.delay}": math.sqrt(f.ssr / f.dof) / _UM for f in fits},
         margins=margins, source=rec.source, elapsed_s=elapsed)
 
@@ -471,6 +478,20 @@ def prbs(n: int, amplitude_v: float, seed: int, hold: int = 1) -> np.ndarray:
     return amplitude_v * np.repeat(signs, hold)[:n]
 
 
+#: the excitation's two parts [V]: a white PRBS (separates a sample of delay from a coil lag)
+#: and a slow one, held SLOW_HOLD_S, that moves the disc ~0.5 mm, over enough of the gap's
+#: nonlinearity to tell the coil constant from the gap (measured: a's standard deviation
+#: 4.6 % -> 0.6 % at 17 um of sensor noise)
+FAST_V, SLOW_V, SLOW_HOLD_S = 0.01, 0.02, 0.05
+
+
+def excitation(n: int, seed: int, period_s: float = 1e-3, fast_v: float = FAST_V,
+               slow_v: float = SLOW_V) -> np.ndarray:
+    """The input excitation for identification [V per sample], bounded by fast_v + slow_v."""
+    hold = max(1, int(round(SLOW_HOLD_S / period_s)))
+    return prbs(n, fast_v, seed) + prbs(n, slow_v, seed + 1, hold)
+
+
 # -- output: a plant config, a rig file, a declared uncertainty set -----------------------------
 def uncertainty_set(r: Identified) -> dict[str, float]:
     """The declared range, in the keys of a controller config's `uncertainty:` section,
@@ -479,14 +500,86 @@ def uncertainty_set(r: Identified) -> dict[str, float]:
     force and the coil lag are not in model (10), so their range reaches from 0 past the
     estimate."""
 
-    def rel(e: Estimate) -> float:
-        v = abs(e.value)
-        return min(max(RANGE_SIGMAS * e.std / v if v > 0 else 1.0, RANGE_FLOOR), 0.99)
+    def rel(std: float, value: float) -> float:
+        v = abs(value)
+        return round(min(max(RANGE_SIGMAS * std / v if v > 0 else 1.0, RANGE_FLOOR), 0.99), 4)
 
     g0 = 9.80665
-    gap0 = r.b_m.value - (r.b_m.value - r.b_m.value)  # b's std is the gap's std
-    gap_rel = min(max(RANGE_SIGMAS * r.b_m.std / max(gap0, 1e-12), RANGE_FLOOR), 0.99)
-    return {"m_rel": 0.0, "a_rel": rel(r.a), "mu_rel": rel(r.mu), "gap_rel": gap_rel,
-            "force_rel": min(abs(r.accel_mps2.value) / g0
-                             + RANGE_SIGMAS * r.accel_mps2.std / g0, 0.99),
-            "coil_tau_s": min(r.coil_tau_s.value + RANGE_SIGMAS * r.coil_tau_s.std, 1.0)}
+    force = (abs(r.accel_mps2.value) + RANGE_SIGMAS * r.accel_mps2.std) / g0
+    tau = r.coil_tau_s.value + RANGE_SIGMAS * r.coil_tau_s.std
+    return {"m_rel": 0.0, "a_rel": rel(r.a.std, r.a.value), "mu_rel": rel(r.mu.std, r.mu.value),
+            "gap_rel": rel(r.b_m.std, r.b_m.value - r.xi_star_m),
+            "force_rel": round(min(force, 0.99), 5), "coil_tau_s": round(min(tau, 1.0), 6)}
+
+
+def summary_lines(r: Identified) -> list[str]:
+    """Each estimate +- one standard deviation, one per line (the YAML's comment block and
+    the command's summary)."""
+    other = "attracting" if r.gap_sign == "paper" else "paper"
+    f = r.force_n
+    return [
+        f"gap sign        {r.gap_sign} ({other}: worse by chi-square "
+        f"{r.margins['gap_sign']:.3g})",
+        f"sensor delay    {r.delay_samples} sample{'s' * (r.delay_samples != 1)} "
+        f"({1 - r.delay_samples}: worse by chi-square {r.margins['delay']:.3g})",
+        f"coil constant a {r.a.value:.6g} +- {r.a.std:.2g} V/(N m^4) (mass {r.m_kg:g} kg "
+        "taken as known: m*a is what is measured)",
+        f"coil offset b   {r.b_m.value * 1e3:.4f} +- {r.b_m.std * 1e3:.2g} mm",
+        f"friction mu     {r.mu.value:.4g} +- {r.mu.std:.2g} 1/s",
+        f"coil lag tau    {r.coil_tau_s.value * 1e3:.3f} +- {r.coil_tau_s.std * 1e3:.2g} ms",
+        f"sensor noise    {r.noise_std_m.value * 1e6:.3f} +- {r.noise_std_m.std * 1e6:.2g} um",
+        f"constant force  {f.value * 1e3:+.3f} +- {f.std * 1e3:.2g} mN "
+        f"({r.accel_mps2.value:+.4f} m/s^2 along +x1)",
+        f"input gain l    {r.input_gain.value:.5g} +- {r.input_gain.std:.2g} at the set point",
+    ]
+
+
+def render_plant(r: Identified, pc: PlantConfig, *, rig: bool = False,
+                 companions: str = "") -> str:
+    """The identified rig as a plant config (`config.load_plant` reads it; the parts of pc
+    identification does not touch, input bounds, initial state, quantisation, envelope, are
+    pc's), or with rig=True as a rig file (`load_rig_plant`: plus the coil lag and force)."""
+    p = pc.params
+    head = [f"# Identified by `maglev-hil identify` from {r.source}:",
+            f"# {r.samples} samples at {r.period_s * 1e3:.4g} ms in {r.segments} segments; "
+            "each estimate +- one standard deviation",
+            "# (least-squares Jacobian, white residuals assumed):"]
+    head += [f"#   {line}" for line in summary_lines(r)]
+    if not rig:
+        head += ["# Model (10) has no coil lag and no constant force: they are above, in the "
+                 "rig file", f"# for --rig-plant and in the declared range{companions}."]
+    body = [
+        "model:",
+        f"  m_kg: {r.m_kg!r}",
+        f"  mu: {r.mu.value:.6g}",
+        f"  g0_mps2: {p.g0_mps2!r}",
+        f"  a: {r.a.value:.7g}",
+        f"  b_m: {r.b_m.value:.7g}",
+        f"  gap_sign: {r.gap_sign}",
+        f"xi_star_m: {p.xi_star_m!r}",
+        f"input: {{u_min: {p.u_min!r}, u_max: {p.u_max!r}}}",
+        f"initial_state: {{x1_m: {pc.x0[0]!r}, x2_mps: {pc.x0[1]!r}}}",
+        f"sensor: {{noise_std_m: {r.noise_std_m.value:.4g}, quantization_m: "
+        f"{pc.sensor.quantization_m!r}, delay_samples: {r.delay_samples}}}",
+        f"envelope: {{x1_m: {pc.envelope.x1_m!r}, x2_mps: {pc.envelope.x2_mps!r}}}",
+    ]
+    if rig:
+        body += [f"coil: {{tau_s: {r.coil_tau_s.value:.4g}}}",
+                 f"disturbance: {{force_n: {r.force_n.value:.4g}}}"]
+    return "\n".join(head + body) + "\n"
+
+
+def render_uncertainty(r: Identified) -> str:
+    """The declared range as a controller config's `uncertainty:` section (paste it into
+    the config the rig runs, and the pre-arm check simulates its corners)."""
+    u = uncertainty_set(r)
+    lines = [f"# The range of the rig identified from {r.source}, relative to its identified",
+             f"# model: each estimate +- {RANGE_SIGMAS:g} standard deviations (at least "
+             f"{RANGE_FLOOR * 100:g} %); the mass is",
+             "# taken as known (m_rel 0), the force and the lag reach from 0 past the "
+             "estimate. In the form",
+             "# of a controller config's `uncertainty:` section: paste it into the config "
+             "the rig runs.",
+             "uncertainty:"]
+    lines += [f"  {k}: {v:g}" for k, v in u.items()]
+    return "\n".join(lines) + "\n"

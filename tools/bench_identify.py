@@ -4,7 +4,8 @@ Each rig differs from the model (configs/plant/paper.yaml) as the must-show box 
 +-10 %, a +-20 %, mu +-30 %, gap b - xi* +-5 %, a force of +-1 % m g0), has either gap sign,
 a coil lag of 0-4 ms, 0 or 1 sample of sensor delay and a sensor noise of 2-20 um (1 um
 quantisation). Its record: a closed-loop run (ppi_tuned on the model, from (-5 mm, 0)) with
-a bounded PRBS added to the input, the command `maglev-hil identify --transport` would run.
+`identify.excitation` added to the input (a white PRBS of +-10 mV plus one of +-20 mV held
+50 ms; the hold input is 12 mV).
 Identification takes the rig's mass as weighed (known) and the model as its starting point.
 Prints a row per rig (true / estimated, pass or fail) and the pass count for each bound:
 sign right, a within 5 %, coil lag within 0.3 ms, delay exact, sigma within 10 %, b within
@@ -30,8 +31,6 @@ from maglev_hil.sim import RunSpec, simulate
 
 #: the bounds of the issue: (name, test of a rig's true and identified values)
 BOUNDS = ("sign", "a 5 %", "tau 0.3 ms", "delay", "sigma 10 %", "b 2 %")
-#: the PRBS added to the controller's output [V] (the hold input is 0.0122 V, l = 804 /V/s^2)
-EXCITATION_V = 0.01
 CONTROLLER = "ppi_tuned"  # the conservative controller: it holds every rig of the box
 
 
@@ -61,7 +60,7 @@ def record(model: PlantConfig, rig: PlantConfig, duration: float, seed: int
     """The rig's closed-loop record under the conservative controller and the PRBS."""
     cc = load_controller(CONFIG_DIR / "controllers" / f"{CONTROLLER}.yaml")
     n = int(round(duration / cc.period_s)) + 1
-    exc = identify.prbs(n, EXCITATION_V, seed)
+    exc = identify.excitation(n, seed, cc.period_s)
     spec = RunSpec(duration_s=duration, seed=seed, noise_std_m=rig.sensor.noise_std_m)
     rec = simulate(model, cc, spec, rig, excitation=exc)
     if rec.diverged:

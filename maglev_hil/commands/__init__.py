@@ -19,6 +19,7 @@ COMMANDS = {
     "metrics": "maglev_hil.commands.metrics",
     "report": "maglev_hil.commands.report",
     "rig": "maglev_hil.commands.rig",
+    "identify": "maglev_hil.commands.identify",
 }
 
 #: How the main job is invoked (it has no command name), as the commands block shows it.

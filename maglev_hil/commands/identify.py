@@ -1,0 +1,122 @@
+"""`maglev-hil identify`: a rig's parameters from a recording of a closed-loop run."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+from maglev_hil import exitcodes
+from maglev_hil.commands._common import PROG, config_file, config_help, fail, positive_float
+from maglev_hil.config import DEFAULT_PLANT, load_plant
+
+DESCRIPTION = ("Identify a rig from a recording of a closed-loop run. Fits model (10) with a "
+               "first-order coil lag, a constant force and 0 or 1 sample of sensor delay to "
+               "the recorded commanded voltage and measured position (multiple shooting, "
+               "scipy least_squares), for both gap signs and both delays, and prints each "
+               "parameter with its standard deviation: gap sign, coil constant a (the mass "
+               "taken as known, weighed: --plant's m_kg or --mass-kg), coil offset b, mu, "
+               "coil lag, delay, sensor noise, constant force. --out writes the plant config, "
+               "a rig file with the lag and force, and the declared uncertainty range. The "
+               "recording: the main job's --log or simulate's --out (.npz or .csv), a .rrd "
+               "recording, or an .npz with arrays t, y, u; excite the rig while it is "
+               "recorded (docs/commissioning.md).")
+#: 2: the recording, a config or an option is bad (one line, no traceback).
+EXIT_STATUSES = (exitcodes.OK, exitcodes.BAD_INPUT)
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("recording", type=Path, metavar="RECORDING",
+                   help="the run's record: .npz / .csv of the record schema (--log, "
+                        "simulate --out), .rrd (--record), or .npz with arrays t, y, u")
+    p.add_argument("--plant", type=config_file("plant"), default=DEFAULT_PLANT,
+                   metavar="CONFIG",
+                   help=config_help("what is known (g0, xi*, the weighed mass; input bounds, "
+                                    "initial state, quantisation and envelope, copied to the "
+                                    "output) and the fit's starting point (a, b, mu)", "plant",
+                                    default=DEFAULT_PLANT))
+    p.add_argument("--mass-kg", type=positive_float, default=None, metavar="KG",
+                   help="the disc's weighed mass (default: --plant's m_kg)")
+    p.add_argument("--out", type=Path, default=None, metavar="FILE.yaml",
+                   help="write the identified plant config here (maglev-hil --plant), and "
+                        "beside it FILE.rig.yaml (with the coil lag and force: --rig-plant) "
+                        "and FILE.uncertainty.yaml (a controller config's uncertainty: "
+                        "section)")
+    p.add_argument("--json", action="store_true",
+                   help="print exactly one JSON object on stdout instead of a summary")
+    p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
+
+
+def companions(out: Path) -> tuple[Path, Path]:
+    """The rig file and the uncertainty file written beside --out."""
+    stem = out.with_suffix("")
+    return stem.with_name(stem.name + ".rig.yaml"), stem.with_name(stem.name + ".uncertainty.yaml")
+
+
+def main(args: argparse.Namespace) -> int:
+    from maglev_hil import identify
+
+    if args.out is not None:
+        if args.out.suffix not in (".yaml", ".yml"):
+            return fail(f"--out {args.out}: expected a .yaml file")
+        try:
+            args.out.parent.mkdir(parents=True, exist_ok=True)
+            for path in (args.out, *companions(args.out)):
+                path.open("a").close()
+        except OSError as exc:
+            return fail(f"--out {args.out}: {exc.strerror}")
+    pc = load_plant(args.plant)
+    try:
+        rec = _read(args.recording)
+        log = None if args.quiet else _progress
+        result = identify.identify(rec, pc, mass_kg=args.mass_kg, log=log)
+    except identify.RecordError as exc:
+        return fail(str(exc))
+    written = _write(args.out, result, pc) if args.out is not None else []
+    if args.json:
+        doc = {**result.as_dict(), "uncertainty": identify.uncertainty_set(result),
+               "files": [str(p) for p in written]}
+        print(json.dumps(doc, allow_nan=False))
+    else:
+        print(f"identified {result.source}: {result.samples} samples at "
+              f"{result.period_s * 1e3:.4g} ms, {result.segments} segments, "
+              f"{len(result.fits)} candidates in {result.elapsed_s:.1f} s")
+        for line in identify.summary_lines(result):
+            print(f"  {line}")
+        if written:
+            print("wrote " + ", ".join(str(p) for p in written))
+    for what in ("gap_sign", "delay"):
+        if result.margins[what] < 10.0:
+            print(f"{PROG}: warning: the {what.replace('_', ' ')} is not clear from this "
+                  f"record (chi-square margin {result.margins[what]:.3g} < 10): record longer "
+                  "or with more excitation", file=sys.stderr)
+    return exitcodes.OK
+
+
+def _read(path: Path):  # noqa: ANN202 - identify.Record (imported lazily)
+    """The record of a file: .rrd through the telemetry reader, the rest by identify."""
+    from maglev_hil import identify
+
+    if path.suffix.lower() != ".rrd":
+        return identify.load_record(path)
+    from maglev_hil.telemetry.reader import RecordingError, read
+
+    try:
+        return identify.record_from_rows(read(path).rows, str(path))
+    except RecordingError as exc:
+        raise identify.RecordError(str(exc)) from None
+
+
+def _write(out: Path, result, pc) -> list[Path]:  # noqa: ANN001
+    from maglev_hil import identify
+
+    rig, unc = companions(out)
+    out.write_text(identify.render_plant(result, pc, companions=f" ({rig.name}, {unc.name})"))
+    rig.write_text(identify.render_plant(result, pc, rig=True))
+    unc.write_text(identify.render_uncertainty(result))
+    return [out, rig, unc]
+
+
+def _progress(msg: str) -> None:
+    print(f"identify: {msg}", file=sys.stderr, flush=True)
