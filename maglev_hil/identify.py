@@ -27,6 +27,7 @@ and the command line are `maglev_hil.commands.identify`'s.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from collections.abc import Callable
@@ -38,15 +39,19 @@ import numpy as np
 
 from maglev_hil import records
 from maglev_hil.config import PlantConfig
-from maglev_hil.plant import GapSign, advance_rig
+from maglev_hil.plant import DEFAULT_SUBSTEPS, GapSign, advance_rig
 
 #: length of one multiple-shooting segment [s]: short enough that the attracting sign's
 #: open-loop growth (e-folding ~26 ms on Table I) stays modest, long enough that the two
 #: initial states per segment cost little (2 % of the samples at 1 kHz)
 SEGMENT_S = 0.1
-#: RK4 steps per period in the fit (measured: 1 step differs from the simulator's 4 by
-#: < 1e-9 m over a segment, far below any sensor noise)
-FIT_SUBSTEPS = 1
+#: RK4 steps per period in the fit: the simulator's and the virtual rig's, so that the fit
+#: is exact on their records (measured: with 1 or 2 steps a coil lag of 0.02-0.1 ms moves a
+#: segment by 0.1-1 mm: RK4 samples the lag's fast start coarsely)
+FIT_SUBSTEPS = DEFAULT_SUBSTEPS
+#: a lag fitted below this is tried against no lag at all (tau = 0: the input acts at
+#: once, which no small tau reproduces exactly in the integrator), and the better kept
+NO_LAG_BELOW_MS = 0.3
 #: samples dropped at the record's start (the first reading of a delayed sensor is undelayed)
 SKIP_SAMPLES = 1
 #: the declared uncertainty range is the estimate +- this many standard deviations...
@@ -54,7 +59,11 @@ RANGE_SIGMAS = 3.0
 #: ... but never narrower than this relative margin (the fit's figures assume the model holds)
 RANGE_FLOOR = 0.02
 
-_GLOBAL = ("c_rel", "gap_rel", "mu", "accel", "tau_ms")
+_GLOBAL = ("c_rel", "gap_rel", "mu", "accel", "lag")  # lag: tau through _tau_ms
+#: the lag's smooth positive map [ms]: tau = S ln(1 + e^(q/S)), so the fit is unbounded
+#: (a clamp at 0 stalled Levenberg-Marquardt on rigs without lag); below ~S a lag is
+#: indistinguishable from none at 1 kHz
+_LAG_S = 0.1
 _LOWER = np.array([0.2, 0.5, 0.0, -5.0, 0.0])
 _UPPER = np.array([5.0, 2.0, 100.0, 5.0, 20.0])
 #: forward-difference steps of the global parameters and of a segment's x1 [mm], x2 [m/s]
@@ -199,6 +208,7 @@ class _Problem:
     length: int  # samples per segment
     y_seg: np.ndarray  # (S, L) the readings each segment's x1 is compared with [m]
     u_seg: np.ndarray  # (L, S) the command held over each step
+    no_lag: bool = False  # tau = 0 whatever the lag parameter
 
     @property
     def n_seg(self) -> int:
@@ -258,7 +268,7 @@ def _simulate(pr: _Problem, theta: np.ndarray, x1_0: np.ndarray, x2_0: np.ndarra
     def per_column(v: np.ndarray) -> np.ndarray:
         return np.repeat(v, n_s)
 
-    tau = np.maximum(theta[:, 4], 0.0) * 1e-3
+    tau = _tau_ms(theta[:, 4]) * (0.0 if pr.no_lag else 1e-3)
     ue = np.concatenate([_lag_states(pr.u, float(tk), pr.period)[pr.starts] for tk in tau])
     kw = {"inv_ma": per_column(c0 * theta[:, 0]), "gap0": per_column(p.gap0_m * theta[:, 1]),
           "sign": pr.sign, "mu": per_column(theta[:, 2]), "g0": p.g0_mps2,
@@ -273,6 +283,17 @@ def _simulate(pr: _Problem, theta: np.ndarray, x1_0: np.ndarray, x2_0: np.ndarra
             x1, x2, ue = advance_rig(x1, x2, ue, u_seg[i], pr.period, substeps=FIT_SUBSTEPS,
                                      **kw)
     return out.T.reshape(n_p, n_s, pr.length)
+
+
+def _tau_ms(q: Any) -> Any:
+    """The lag [ms] of the fit's parameter q (softplus: smooth, positive, q for q >> S)."""
+    return _LAG_S * np.logaddexp(0.0, np.asarray(q, dtype=float) / _LAG_S)
+
+
+def _lag_param(tau_ms: float) -> float:
+    """The inverse of _tau_ms, for tau > 0."""
+    t = max(tau_ms, 1e-6)
+    return t + _LAG_S * math.log(-math.expm1(-t / _LAG_S))
 
 
 def _residuals(pr: _Problem, x1: np.ndarray) -> np.ndarray:
@@ -292,17 +313,18 @@ def _fun(pr: _Problem, x: np.ndarray) -> np.ndarray:
     return _residuals(pr, _simulate(pr, g[None], s1[None], s2[None]))[0]
 
 
-def _jac(pr: _Problem, x: np.ndarray) -> np.ndarray:
+def _jac(pr: _Problem, x: np.ndarray, tau_space: bool = False) -> np.ndarray:
     """Forward differences in one batched simulation: a member per global parameter, and
     one per state component that moves every segment's state at once (a segment's
-    residuals depend on its own initial state only)."""
+    residuals depend on its own initial state only). tau_space: the lag's column is the
+    derivative in tau [ms] itself (for the covariance), not in the fit's parameter."""
     g, s1, s2 = _split(pr, x)
     n_s, n_l = pr.n_seg, pr.length
-    g = g.copy()
-    g[4] = max(g[4], 0.0)  # the lag's derivative is taken at tau >= 0 (the model clamps it)
-    steps = _STEP
+    steps = _STEP.copy()
     thetas = np.tile(g, (8, 1))
     thetas[1:6] += np.diag(steps)
+    if tau_space:
+        thetas[5, 4] = _lag_param(float(_tau_ms(g[4])) + steps[4])
     x1s, x2s = np.tile(s1, (8, 1)), np.tile(s2, (8, 1))
     x1s[6] += _STATE_STEP[0]
     x2s[7] += _STATE_STEP[1]
@@ -360,28 +382,29 @@ class _Fit:
     dof: int
     cov: np.ndarray  # (5, 5) of the global parameters, scaled units
     n_seg: int
+    no_lag: bool = False
 
 
 def _fit(rec: Record, pc: PlantConfig, sign: GapSign, delay: int, segment_s: float,
-         every: int = 1, start: np.ndarray | None = None, max_nfev: int = MAX_NFEV) -> _Fit:
+         every: int = 1, start: np.ndarray | None = None, max_nfev: int = MAX_NFEV,
+         no_lag: bool = False) -> _Fit:
     """One candidate fitted by Levenberg-Marquardt (MINPACK) from the model's parameters (or
     `start`), on every `every`-th segment. The lag is the only bounded parameter; the
     model clamps it at 0, and the fit reports a negative optimum as 0."""
     from scipy.optimize import least_squares
 
-    pr = _problem(rec, pc, sign, delay, segment_s, every)
-    g = np.array([1.0, 1.0, pc.params.mu, 0.0, 0.5]) if start is None else start
+    pr = dataclasses.replace(_problem(rec, pc, sign, delay, segment_s, every), no_lag=no_lag)
+    g = np.array([1.0, 1.0, pc.params.mu, 0.0, _lag_param(0.5)]) if start is None else start
     x1_0, x2_0 = _fit_states(pr, g, *_initial_states(pr))
     res = least_squares(lambda x: _fun(pr, x), np.concatenate([g, x1_0, x2_0]),
                         jac=lambda x: _jac(pr, x), method="lm", x_scale="jac",
                         max_nfev=max_nfev, ftol=FTOL, xtol=FTOL, gtol=FTOL)
-    x = res.x.copy()
-    x[4] = max(x[4], 0.0)
+    x = res.x
     dof = res.fun.size - x.size
     ssr = float(res.fun @ res.fun)
-    jac = np.asarray(res.jac)
+    jac = _jac(pr, x, tau_space=True)
     cov_all = np.linalg.pinv(jac.T @ jac) * (ssr / dof)
-    return _Fit(sign, delay, x, ssr, dof, cov_all[:5, :5], pr.n_seg)
+    return _Fit(sign, delay, x, ssr, dof, cov_all[:5, :5], pr.n_seg, no_lag)
 
 
 def identify(rec: Record, pc: PlantConfig, *, mass_kg: float | None = None,
@@ -392,8 +415,6 @@ def identify(rec: Record, pc: PlantConfig, *, mass_kg: float | None = None,
 
     `pc` gives what is taken as known (g0, xi*, the mass unless `mass_kg`) and the starting
     point (a, b, mu); its own gap sign and sensor are not used."""
-    import dataclasses
-
     t0 = time.perf_counter()
     if mass_kg is not None:
         pc = dataclasses.replace(pc, params=dataclasses.replace(pc.params, m_kg=mass_kg))
@@ -428,6 +449,17 @@ def identify(rec: Record, pc: PlantConfig, *, mass_kg: float | None = None,
     else:
         fits = fit_all(cands, "fitting", 1, {})
     best = min(fits, key=lambda f: f.ssr)
+    if _tau_ms(best.x[4]) < NO_LAG_BELOW_MS:
+        if log is not None:
+            log(f"no coil lag: gap sign {best.sign}, delay {best.delay} "
+                f"({time.perf_counter() - t0:.1f} s)")
+        flat = _fit(rec, pc, best.sign, best.delay, segment_s, 1, best.x[:5], MAX_NFEV, True)
+        if flat.ssr <= best.ssr:  # tau = 0, measured to the lag fit's resolution
+            cov = flat.cov.copy()
+            cov[4, :], cov[:, 4] = 0.0, 0.0
+            cov[4, 4] = (NO_LAG_BELOW_MS / 3.0) ** 2  # what a lag fit cannot tell from none
+            best = dataclasses.replace(flat, cov=cov)
+            fits = [best if f.sign == best.sign and f.delay == best.delay else f for f in fits]
     var = best.ssr / best.dof
 
     def margin(alts: list[_Fit]) -> float:
@@ -444,7 +476,8 @@ def _result(best: _Fit, pc: PlantConfig, rec: Record, fits: list[_Fit],
     p = pc.params
     x, cov = best.x, best.cov
     sd = np.sqrt(np.maximum(np.diag(cov), 0.0))
-    c_rel, gap_rel, mu, accel, tau_ms = (float(v) for v in x[:5])
+    c_rel, gap_rel, mu, accel, q = (float(v) for v in x[:5])
+    tau_ms = 0.0 if best.no_lag else float(_tau_ms(q))
     a = p.a / c_rel
     gap0 = p.gap0_m * gap_rel
     sigma = math.sqrt(best.ssr / best.dof) / _UM

@@ -111,6 +111,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         ".csv); the logging process writes it, never the loop")
     g.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
                    help="live progress line on stderr (default: when stderr is a terminal)")
+    g.add_argument("--excite", action="store_true",
+                   help="add the identification excitation to the controller's output: a "
+                        "white PRBS of +-10 mV plus one of +-20 mV held 50 ms, under the safety "
+                        "supervisor (record with --log, then `maglev-hil identify`; "
+                        "docs/commissioning.md)")
     g.add_argument("--inject", metavar="KIND@FRAME", action="append", default=[],
                    help=f"fault injection for drills and tests, e.g. --inject stuck@500; "
                         f"KIND: {format_kinds()}")
@@ -200,6 +205,24 @@ class _WrappedController:
         return math.nan if self.kind == "controller-nan" else CONTROLLER_BLOWUP_V
 
 
+class _ExcitedController:
+    """A controller whose k-th output has the k-th excitation sample added (identification:
+    the loop tells the estimator the sum, the voltage it commanded)."""
+
+    def __init__(self, inner: Controller, excitation: Any) -> None:
+        self.inner, self.excitation, self.k = inner, excitation, 0
+
+    @property
+    def z(self) -> float:
+        return self.inner.z
+
+    def update(self, x1: float, x2: float) -> float:
+        u = self.inner.update(x1, x2)
+        k = self.k
+        self.k = k + 1
+        return u + float(self.excitation[k]) if k < len(self.excitation) else u
+
+
 @dataclass
 class _Parts:
     """Everything one run is made of, built before the rig is touched."""
@@ -246,6 +269,9 @@ def _build(args: argparse.Namespace) -> _Parts | int:
             print(f"maglev-hil: warning: {prearm.warnings[0]}"
                   + (f" (and {more} more case{'s' if more > 1 else ''})" if more else ""),
                   file=sys.stderr, flush=True)
+        if args.excite:
+            from maglev_hil.identify import excitation
+            controller = _ExcitedController(controller, excitation(n_slots, 0, period_s))
         for kind, at in host.items():
             if kind != "host-stall":
                 controller = _WrappedController(controller, kind, at)
