@@ -30,6 +30,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import time
+import zipfile
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -74,15 +75,14 @@ _UM = 1e6  # residuals in micrometres
 #: for 1e4 samples (a parameter moves < 0.1 of its standard deviation); tighter buys
 #: nothing but iterations
 FTOL = 2e-6
-#: function evaluations per fit at most: a first pass from the model converges in 20-60
-#: (a wrong candidate may never: it is cut short, and loses anyway), a second pass in fewer
-MAX_NFEV_FIRST = 80
+#: function evaluations per fit at most: the first pass, from the model, is cut short (a
+#: wrong sign may never converge, and it loses by far: residuals 10-30x the right one's
+#: after 30, measured), the whole-record pass goes on from it
+MAX_NFEV_FIRST = 30
 MAX_NFEV = 200
 #: the first pass fits every STAGE1_EVERY-th segment (a quarter of the cost per
 #: iteration, or less); the second pass starts from its result on every segment
 STAGE1_EVERY = 4
-#: after the first pass, candidates within this chi-square margin of the best are refined
-REFINE_MARGIN = 50.0
 
 
 class RecordError(ValueError):
@@ -124,7 +124,7 @@ def load_record(path: str | Path) -> Record:
             return record_from_rows(records.load(p), str(p))
     except RecordError:
         raise
-    except (OSError, ValueError, KeyError, EOFError) as exc:
+    except (OSError, ValueError, KeyError, EOFError, zipfile.BadZipFile) as exc:
         detail = " ".join(str(exc).split())[:120] or type(exc).__name__
         raise RecordError(f"{p}: cannot read: {detail}") from None
     raise RecordError(f"{p}: unknown format {p.suffix!r} (use .npz, .csv or .rrd)")
@@ -420,7 +420,7 @@ def identify(rec: Record, pc: PlantConfig, *, mass_kg: float | None = None,
         pc = dataclasses.replace(pc, params=dataclasses.replace(pc.params, m_kg=mass_kg))
     cands = [(s, d) for s in signs for d in delays]
     n_seg = _problem(rec, pc, signs[0], max(delays), segment_s).n_seg
-    every = min(STAGE1_EVERY, n_seg // 8) if len(cands) > 1 else 1
+    every = max(1, min(STAGE1_EVERY, n_seg // 8))
 
     def fit_all(todo: list[tuple[GapSign, int]], stage: str, every: int,
                 starts: dict[tuple[GapSign, int], np.ndarray],
@@ -434,20 +434,18 @@ def identify(rec: Record, pc: PlantConfig, *, mass_kg: float | None = None,
                             max_nfev))
         return out
 
-    if every > 1:
-        first = fit_all(cands, f"first pass on 1/{every} of the record", every, {},
-                        MAX_NFEV_FIRST)
-        lead = min(first, key=lambda f: f.ssr)
-        var1 = lead.ssr / lead.dof
-        close = [f for f in first if (f.ssr - lead.ssr) / var1 <= REFINE_MARGIN]
-        # the other candidates keep their first-pass figures, scaled to the whole record
-        fits = fit_all([(f.sign, f.delay) for f in close], "whole record", 1,
-                       {(f.sign, f.delay): f.x[:5] for f in close})
-        scale = n_seg / max(lead.n_seg, 1)
-        fits += [dataclasses.replace(f, ssr=f.ssr * scale, dof=int(f.dof * scale))
-                 for f in first if not any(f is c for c in close)]
-    else:
-        fits = fit_all(cands, "fitting", 1, {})
+    part = f"1/{every} of the record" if every > 1 else "the record"
+    first = fit_all(cands, f"first pass on {part}", every, {}, MAX_NFEV_FIRST)
+    lead = min(first, key=lambda f: f.ssr)
+    # the first pass is cut short (a wrong sign may never converge, and it loses by far):
+    # every delay of the leading sign goes on to convergence on the whole record
+    close = [f for f in first if f.sign == lead.sign]
+    fits = fit_all([(f.sign, f.delay) for f in close], "whole record", 1,
+                   {(f.sign, f.delay): f.x[:5] for f in close})
+    # the other sign keeps its first-pass figures, scaled to the whole record
+    scale = n_seg / max(lead.n_seg, 1)
+    fits += [dataclasses.replace(f, ssr=f.ssr * scale, dof=int(f.dof * scale))
+             for f in first if f.sign != lead.sign]
     best = min(fits, key=lambda f: f.ssr)
     if _tau_ms(best.x[4]) < NO_LAG_BELOW_MS:
         if log is not None:
