@@ -2,7 +2,7 @@
 
     maglev-hil --transport NAME [options]   the main job: the 1 ms loop against a rig
     maglev-hil COMMAND [options]            simulate, reproduce, study, tune, metrics,
-                                            report, rig (`maglev-hil --help` lists them)
+                                            report, rig, identify (`maglev-hil --help`)
 
 Every error a user can cause ends in one line on stderr and a documented exit status
 (maglev_hil.exitcodes); never a traceback.

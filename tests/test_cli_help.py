@@ -23,6 +23,7 @@ EXPECTED = {
     "metrics": (0, 2),
     "report": (0, 2),
     "rig": (0, 2, 4),
+    "identify": (0, 2),
 }
 
 
@@ -83,7 +84,9 @@ def test_the_help_the_user_sees_is_the_parsers():
       "--duration", "0.1"], exitcodes.DIVERGED),
     (["rig", "--port", "/dev/nonexistent"], exitcodes.TRANSPORT_ERROR),
     (["metrics", "/nonexistent.rrd"], exitcodes.BAD_INPUT),
-], ids=["run-fault", "run-transport", "simulate-diverged", "rig-port", "metrics-file"])
+    (["identify", "/nonexistent.npz"], exitcodes.BAD_INPUT),
+], ids=["run-fault", "run-transport", "simulate-diverged", "rig-port", "metrics-file",
+        "identify-file"])
 def test_a_status_a_command_returns_is_in_its_list(args, status):
     r = cli(*args)
     assert r.returncode == status, r.stderr

@@ -87,6 +87,7 @@ SHORT_RUN: dict[str, dict[str, str]] = {
     "tools/bench_first_command.py": {"--runs": "1", "--need": "0", "--busy": "0",
                                      "--writers": "0", "--duration": MAIN_DURATION_S,
                                      "--seeds": "1"},
+    "tools/bench_identify.py": {"--rigs": "1", "--duration": "1"},
     "tools/bench_link.py": {"--duration": MAIN_DURATION_S},
     "tools/bench_loop.py": {"--cycles": "200", "--rounds": "1"},
     "tools/bench_protocol.py": {"--number": "1000", "--repeat": "1"},
@@ -135,6 +136,9 @@ OTHER_STATUS: dict[str, tuple[int, ...]] = {
     # a shared 2-CPU machine in a 200-cycle round may miss; a side that fails to run is an
     # "error:" line, asserted absent
     "python tools/bench_loop.py": (0, 1),
+    # its docstring: "Exit status 0 when every rig passes every bound, 1 otherwise"; the short
+    # run's one rig has a 1 s record, ten times shorter than the bounds are measured on
+    "python tools/bench_identify.py": (0, 1),
 }
 
 

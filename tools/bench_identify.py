@@ -21,9 +21,9 @@ import dataclasses
 import platform
 import sys
 import time
-from typing import Any
 
 import numpy as np
+from tool_args import OneLineParser
 
 from maglev_hil import identify
 from maglev_hil.config import CONFIG_DIR, PlantConfig, SensorConfig, load_controller, load_plant
@@ -93,8 +93,8 @@ def row(i: int, rig: PlantConfig, r: identify.Identified, ok: dict[str, bool]) -
 
 
 def main(argv: list[str] | None = None) -> int:
-    parser = argparse.ArgumentParser(description=__doc__,
-                                     formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser = OneLineParser(description=__doc__,
+                           formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--rigs", type=int, default=16, help="rigs in the family (default 16)")
     parser.add_argument("--duration", type=float, default=10.0,
                         help="record length per rig [s] (default 10, at most 10)")
@@ -124,7 +124,7 @@ def main(argv: list[str] | None = None) -> int:
     return 0 if all(v == len(rigs) for v in counts.values()) else 1
 
 
-def _cpus() -> Any:
+def _cpus() -> int | None:
     import os
 
     return os.cpu_count()
