@@ -430,8 +430,12 @@ def identify(rec: Record, pc: PlantConfig, *, mass_kg: float | None = None,
             if log is not None:
                 log(f"{stage}: gap sign {sign}, delay {delay} ({i}/{len(todo)}, "
                     f"{time.perf_counter() - t0:.1f} s)")
-            out.append(_fit(rec, pc, sign, delay, segment_s, every, starts.get((sign, delay)),
-                            max_nfev))
+            try:
+                out.append(_fit(rec, pc, sign, delay, segment_s, every,
+                                starts.get((sign, delay)), max_nfev))
+            except (ValueError, np.linalg.LinAlgError) as exc:  # a numerical breakdown
+                raise RecordError(f"{rec.source}: the fit failed for gap sign {sign}, "
+                                  f"delay {delay}: {' '.join(str(exc).split())[:120]}") from None
         return out
 
     part = f"1/{every} of the record" if every > 1 else "the record"
@@ -466,7 +470,27 @@ def identify(rec: Record, pc: PlantConfig, *, mass_kg: float | None = None,
     margins = {"gap_sign": margin([f for f in fits if f.sign != best.sign]),
                "delay": margin([f for f in fits if f.sign == best.sign
                                 and f.delay != best.delay])}
-    return _result(best, pc, rec, fits, margins, time.perf_counter() - t0)
+    result = _result(best, pc, rec, fits, margins, time.perf_counter() - t0)
+    _check_plausible(result)
+    return result
+
+
+def _check_plausible(r: Identified) -> None:
+    """A fit that found no levitating rig (a disc resting on its support, a record without
+    motion) is an error, not a config: RecordError naming what is impossible."""
+    g0 = 9.80665
+    bad = [name for name, ok in (("a <= 0", r.a.value > 0), ("mu < 0", r.mu.value >= 0),
+                                 ("b <= xi*", r.b_m.value > r.xi_star_m),
+                                 ("|force| > m g0 / 2", abs(r.accel_mps2.value) < g0 / 2))
+           if not ok]
+    values = (r.a.value, r.b_m.value, r.mu.value, r.accel_mps2.value, r.noise_std_m.value)
+    if not all(math.isfinite(v) for v in values):
+        bad.append("a non-finite estimate")
+    if bad:
+        raise RecordError(f"{r.source}: the fit found no levitating rig in this record "
+                          f"({', '.join(bad)}: a = {r.a.value:.4g}, force = "
+                          f"{r.force_n.value:.3g} N); was the disc levitating, and excited "
+                          "(--excite)?")
 
 
 def _result(best: _Fit, pc: PlantConfig, rec: Record, fits: list[_Fit],

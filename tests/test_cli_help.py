@@ -23,7 +23,7 @@ EXPECTED = {
     "metrics": (0, 2),
     "report": (0, 2),
     "rig": (0, 2, 4),
-    "identify": (0, 2),
+    "identify": (0, 2, 3, 4, 5),
 }
 
 

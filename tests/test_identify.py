@@ -170,3 +170,35 @@ def test_too_short_or_keyless_npz_is_refused(tmp_path, capsys):
         assert cli.main(["identify", str(path), "--quiet"]) == exitcodes.BAD_INPUT
         err = capsys.readouterr().err
         assert len(err.strip().splitlines()) == 1 and says in err, err
+
+
+def test_a_record_without_a_levitating_disc_is_refused(tmp_path, capsys):
+    """A disc resting on its support under an excited command: no rig (10) explains it."""
+    n = 400
+    rng = np.random.default_rng(1)
+    path = tmp_path / "resting.npz"
+    np.savez(path, t=np.arange(n) * 1e-3, y=-5e-3 + 4e-6 * rng.standard_normal(n),
+             u=0.0122 + identify.excitation(n, 1))
+    assert cli.main(["identify", str(path), "--quiet"]) == exitcodes.BAD_INPUT
+    err = capsys.readouterr().err
+    assert len(err.strip().splitlines()) == 1 and "no levitating rig" in err, err
+
+
+def test_live_mode_runs_the_excited_main_job_then_identifies(tmp_path):
+    """`identify --transport virtual`: the mismatched virtual rig, 3 s, free-run."""
+    import subprocess
+    import sys
+
+    proc = subprocess.run([sys.executable, "-m", "maglev_hil", "identify", "--transport",
+                           "virtual", "--free-run", "--rig-plant", "mismatched", "--duration",
+                           "3", "--mass-kg", "0.1296", "--json", "--quiet", "--log",
+                           str(tmp_path / "live.npz")],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0 and "Traceback" not in proc.stderr, proc.stderr[-2000:]
+    doc = json.loads(proc.stdout)  # one object: the run's summary went to stderr
+    truth = load_rig_plant(CONFIG_DIR / "rigs" / "mismatched.yaml")
+    assert doc["gap_sign"] == "paper" and doc["delay_samples"] == 1
+    assert abs(doc["a"]["value"] / truth.params.a - 1) < 0.05
+    assert abs(doc["coil_tau_s"]["value"] - truth.coil_tau_s) < 0.3e-3
+    assert abs(doc["b_m"]["value"] / truth.params.b_m - 1) < 0.02
+    assert (tmp_path / "live.npz").is_file()

@@ -8,8 +8,9 @@ import sys
 from pathlib import Path
 
 from maglev_hil import exitcodes
-from maglev_hil.commands._common import PROG, config_file, config_help, fail, positive_float
-from maglev_hil.config import DEFAULT_PLANT, load_plant
+from maglev_hil.commands import run as run_command
+from maglev_hil.commands._common import PROG, fail, positive_float
+from maglev_hil.config import CONFIG_DIR, load_plant
 
 DESCRIPTION = ("Identify a rig from a recording of a closed-loop run. Fits model (10) with a "
                "first-order coil lag, a constant force and 0 or 1 sample of sensor delay to "
@@ -20,32 +21,42 @@ DESCRIPTION = ("Identify a rig from a recording of a closed-loop run. Fits model
                "coil lag, delay, sensor noise, constant force. --out writes the plant config, "
                "a rig file with the lag and force, and the declared uncertainty range. The "
                "recording: the main job's --log or simulate's --out (.npz or .csv), a .rrd "
-               "recording, or an .npz with arrays t, y, u; excite the rig while it is "
-               "recorded (docs/commissioning.md).")
-#: 2: the recording, a config or an option is bad (one line, no traceback).
-EXIT_STATUSES = (exitcodes.OK, exitcodes.BAD_INPUT)
+               "recording, or an .npz with arrays t, y, u, of a run excited with the main "
+               "job's --excite; or, live, --transport and the main job's options: a run "
+               "of --duration (default 10 s) under --controller (default: the conservative "
+               "ppi_tuned) with --excite, its --log then identified (docs/commissioning.md). "
+               "--plant is what is known (g0, xi*, the weighed mass; input bounds, initial "
+               "state, quantisation and envelope, copied to the output) and the fit's "
+               "starting point (a, b, mu).")
+#: 2: the recording, a config or an option is bad (one line, no traceback); live (with
+#: --transport), the main job's 3, 4 and 5 too.
+EXIT_STATUSES = (exitcodes.OK, exitcodes.BAD_INPUT, exitcodes.SAFETY_FAULT,
+                 exitcodes.TRANSPORT_ERROR, exitcodes.LOG_INCOMPLETE)
+#: the controller a live identification arms by default
+LIVE_CONTROLLER = CONFIG_DIR / "controllers" / "ppi_tuned.yaml"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("recording", type=Path, metavar="RECORDING",
+    p.add_argument("recording", type=Path, metavar="RECORDING", nargs="?", default=None,
                    help="the run's record: .npz / .csv of the record schema (--log, "
-                        "simulate --out), .rrd (--record), or .npz with arrays t, y, u")
-    p.add_argument("--plant", type=config_file("plant"), default=DEFAULT_PLANT,
-                   metavar="CONFIG",
-                   help=config_help("what is known (g0, xi*, the weighed mass; input bounds, "
-                                    "initial state, quantisation and envelope, copied to the "
-                                    "output) and the fit's starting point (a, b, mu)", "plant",
-                                    default=DEFAULT_PLANT))
-    p.add_argument("--mass-kg", type=positive_float, default=None, metavar="KG",
+                        "simulate --out), .rrd (--record), or .npz with arrays t, y, u; "
+                        "none with --transport (live)")
+    # the main job's options, for the live mode (--transport not required here)
+    run_command.add_arguments(p)
+    for action in p._actions:
+        if action.dest == "transport":
+            action.required = False
+            action.help = "live: run the main job on this rig link, excited, then identify"
+    p.set_defaults(controller=LIVE_CONTROLLER)
+    g = p.add_argument_group("identification")
+    g.add_argument("--mass-kg", type=positive_float, default=None, metavar="KG",
                    help="the disc's weighed mass (default: --plant's m_kg)")
-    p.add_argument("--out", type=Path, default=None, metavar="FILE.yaml",
+    g.add_argument("--out", type=Path, default=None, metavar="FILE.yaml",
                    help="write the identified plant config here (maglev-hil --plant), and "
                         "beside it FILE.rig.yaml (with the coil lag and force: --rig-plant) "
                         "and FILE.uncertainty.yaml (a controller config's uncertainty: "
                         "section)")
-    p.add_argument("--json", action="store_true",
-                   help="print exactly one JSON object on stdout instead of a summary")
-    p.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
+    g.add_argument("--quiet", action="store_true", help="no progress lines on stderr")
 
 
 def companions(out: Path) -> tuple[Path, Path]:
@@ -66,7 +77,13 @@ def main(args: argparse.Namespace) -> int:
                 path.open("a").close()
         except OSError as exc:
             return fail(f"--out {args.out}: {exc.strerror}")
+    if (args.recording is None) == (args.transport is None):
+        return fail("give a RECORDING, or --transport to record one live (not both)")
     pc = load_plant(args.plant)
+    if args.transport is not None:
+        status, args.recording = _live(args)
+        if status != exitcodes.OK:
+            return status
     try:
         rec = _read(args.recording)
         log = None if args.quiet else _progress
@@ -92,6 +109,23 @@ def main(args: argparse.Namespace) -> int:
                   f"record (chi-square margin {result.margins[what]:.3g} < 10): record longer "
                   "or with more excitation", file=sys.stderr)
     return exitcodes.OK
+
+
+def _live(args: argparse.Namespace) -> tuple[int, Path]:
+    """The main job, excited and logged (its summary on stderr: stdout is identify's)."""
+    import contextlib
+    import tempfile
+
+    log = args.log
+    if log is None:
+        log = Path(tempfile.mkdtemp(prefix="maglev-identify-")) / "excited.npz"
+    run_args = argparse.Namespace(**{**vars(args), "excite": True, "log": log, "json": False})
+    if not args.quiet:
+        _progress(f"live: {args.duration:g} s on --transport {args.transport} under "
+                  f"{Path(args.controller).stem}, excited, logged to {log}")
+    with contextlib.redirect_stdout(sys.stderr):
+        status = run_command.main(run_args)
+    return status, log
 
 
 def _read(path: Path):  # noqa: ANN202 - identify.Record (imported lazily)
