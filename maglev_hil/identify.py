@@ -11,11 +11,12 @@ acceleration and tau by **multiple shooting**: the record is cut into short segm
 (SEGMENT_S), each simulated from its own initial state (x1, x2: fitted too) under the
 recorded input. Short segments keep the attracting sign, open-loop unstable, well posed;
 the exact lag filter of u gives each segment its initial coil state. The gap sign and the
-delay are discrete: every combination is fitted and the smallest residual wins (the margin
-is reported as a chi-square difference). The sensor noise sigma is the residual's RMS
-corrected for the fitted parameters, and each continuous parameter's uncertainty comes from
-the Jacobian at the solution, sigma^2 (J^T J)^-1 (white residuals assumed: no process
-noise in the fit's model).
+delay are discrete: every combination is fitted briefly on a quarter of the segments, both
+delays of the leading sign then to convergence on all of them, and the smallest residual
+wins (the margin is reported as a chi-square difference). The sensor noise sigma is the
+residual's RMS corrected for the fitted parameters, and each continuous parameter's
+uncertainty comes from the Jacobian at the solution, sigma^2 (J^T J)^-1 (white residuals
+assumed: no process noise in the fit's model).
 
 The mass is not identifiable: only 1/(m a) enters the input term and F/m the force term.
 It is taken as known (weighed) from the plant config, or `mass_kg`; a and the force follow
@@ -60,18 +61,18 @@ RANGE_SIGMAS = 3.0
 #: ... but never narrower than this relative margin (the fit's figures assume the model holds)
 RANGE_FLOOR = 0.02
 
-_GLOBAL = ("c_rel", "gap_rel", "mu", "accel", "lag")  # lag: tau through _tau_ms
+#: the fit's global parameters, in this order: 1/(m a) and b - xi* relative to the model's,
+#: mu [1/s], the extra acceleration [m/s^2], the lag parameter q (tau = _tau_ms(q) [ms])
+_GLOBAL = ("c_rel", "gap_rel", "mu", "accel", "lag")
 #: the lag's smooth positive map [ms]: tau = S ln(1 + e^(q/S)), so the fit is unbounded
 #: (a clamp at 0 stalled Levenberg-Marquardt on rigs without lag); below ~S a lag is
 #: indistinguishable from none at 1 kHz
 _LAG_S = 0.1
-_LOWER = np.array([0.2, 0.5, 0.0, -5.0, 0.0])
-_UPPER = np.array([5.0, 2.0, 100.0, 5.0, 20.0])
 #: forward-difference steps of the global parameters and of a segment's x1 [mm], x2 [m/s]
 _STEP = np.array([1e-6, 1e-6, 1e-5, 1e-5, 1e-4])
 _STATE_STEP = (1e-6, 1e-6)
 _UM = 1e6  # residuals in micrometres
-#: least_squares' tolerances: a relative cost change of 2e-6 is ~0.01 unit of chi-square
+#: least_squares' tolerances: a relative cost change of 2e-6 is ~0.02 unit of chi-square
 #: for 1e4 samples (a parameter moves < 0.1 of its standard deviation); tighter buys
 #: nothing but iterations
 FTOL = 2e-6
