@@ -549,12 +549,12 @@ def excitation(n: int, seed: int, period_s: float = 1e-3, fast_v: float = FAST_V
 
 
 # -- output: a plant config, a rig file, a declared uncertainty set -----------------------------
-def uncertainty_set(r: Identified) -> dict[str, float]:
+def uncertainty_set(r: Identified) -> dict[str, float | bool]:
     """The declared range, in the keys of a controller config's `uncertainty:` section,
     relative to the identified model: each estimate +- RANGE_SIGMAS standard deviations (at
     least RANGE_FLOOR). The mass is taken as known (m_rel 0: its error is in a_rel); the
     force and the coil lag are not in model (10), so their range reaches from 0 past the
-    estimate."""
+    estimate; the gap sign is identified (either_gap_sign false)."""
 
     def rel(std: float, value: float) -> float:
         v = abs(value)
@@ -565,7 +565,8 @@ def uncertainty_set(r: Identified) -> dict[str, float]:
     tau = r.coil_tau_s.value + RANGE_SIGMAS * r.coil_tau_s.std
     return {"m_rel": 0.0, "a_rel": rel(r.a.std, r.a.value), "mu_rel": rel(r.mu.std, r.mu.value),
             "gap_rel": rel(r.b_m.std, r.b_m.value - r.xi_star_m),
-            "force_rel": round(min(force, 0.99), 5), "coil_tau_s": round(min(tau, 1.0), 6)}
+            "force_rel": round(min(force, 0.99), 5), "coil_tau_s": round(min(tau, 1.0), 6),
+            "either_gap_sign": False}  # the sign is identified
 
 
 def summary_lines(r: Identified) -> list[str]:
@@ -637,5 +638,6 @@ def render_uncertainty(r: Identified) -> str:
              "# of a controller config's `uncertainty:` section: paste it into the config "
              "the rig runs.",
              "uncertainty:"]
-    lines += [f"  {k}: {v:g}" for k, v in u.items()]
+    lines += [f"  {k}: {str(v).lower() if isinstance(v, bool) else format(v, 'g')}"
+              for k, v in u.items()]
     return "\n".join(lines) + "\n"

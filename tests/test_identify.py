@@ -122,9 +122,10 @@ def test_cli_writes_configs_the_loaders_and_the_prearm_check_accept(recording, t
     text = (CONFIG_DIR / "controllers" / "ppi_tuned.yaml").read_text()
     head = text.split("uncertainty:")[0]
     cfg = tmp_path / "ctrl.yaml"
-    cfg.write_text(head + "uncertainty:\n" + "".join(f"  {k}: {v}\n" for k, v in unc.items()))
+    cfg.write_text(head + "uncertainty:\n"
+                   + "".join(f"  {k}: {str(v).lower()}\n" for k, v in unc.items()))
     cc = load_controller(cfg)
-    assert dict(cc.uncertainty)["a_rel"] == unc["a_rel"]
+    assert dict(cc.uncertainty)["a_rel"] == unc["a_rel"] and unc["either_gap_sign"] is False
     report = check(cc, plant, 1e-3)
     assert report.cases > 1
 
