@@ -23,7 +23,7 @@ from maglev_hil.config import (
 from maglev_hil.sim import RunSpec, simulate
 
 MODEL = load_plant(DEFAULT_PLANT)
-PPI_TUNED = load_controller(CONFIG_DIR / "controllers" / "ppi_tuned.yaml")
+PPI_COMMISSION = load_controller(CONFIG_DIR / "controllers" / "ppi_commission.yaml")
 DURATION_S = 3.0  # enough for the bounds at these noise levels; keeps each test to seconds
 
 
@@ -42,7 +42,7 @@ def rig(sign: str, tau_s: float, delay: int, noise_m: float, *, m: float = 1.06,
 
 def run(r: PlantConfig, seed: int = 3, duration: float = DURATION_S):
     n = int(round(duration / 1e-3)) + 1
-    rec = simulate(MODEL, PPI_TUNED, RunSpec(duration_s=duration, seed=seed,
+    rec = simulate(MODEL, PPI_COMMISSION, RunSpec(duration_s=duration, seed=seed,
                                              noise_std_m=r.sensor.noise_std_m),
                    r, excitation=identify.excitation(n, seed))
     assert not rec.diverged

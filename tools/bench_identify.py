@@ -3,7 +3,7 @@
 Each rig differs from the model (configs/plant/paper.yaml) as the must-show box does (m
 +-10 %, a +-20 %, mu +-30 %, gap b - xi* +-5 %, a force of +-1 % m g0), has either gap sign,
 a coil lag of 0-4 ms, 0 or 1 sample of sensor delay and a sensor noise of 2-20 um (1 um
-quantisation). Its record: a closed-loop run (ppi_tuned on the model, from (-5 mm, 0)) with
+quantisation). Its record: a closed-loop run (ppi_commission on the model, from (-5 mm, 0)) with
 `identify.excitation` added to the input (a white PRBS of +-10 mV plus one of +-20 mV held
 50 ms; the hold input is 12 mV).
 Identification takes the rig's mass as weighed (known) and the model as its starting point.
@@ -31,7 +31,7 @@ from maglev_hil.sim import RunSpec, simulate
 
 #: the bounds of the issue: (name, test of a rig's true and identified values)
 BOUNDS = ("sign", "a 5 %", "tau 0.3 ms", "delay", "sigma 10 %", "b 2 %")
-CONTROLLER = "ppi_tuned"  # the conservative controller: it holds every rig of the box
+CONTROLLER = "ppi_commission"  # the conservative controller: it holds every rig of the family
 
 
 def make_rigs(n: int, seed: int, model: PlantConfig) -> list[PlantConfig]:

@@ -24,7 +24,7 @@ DESCRIPTION = ("Identify a rig from a recording of a closed-loop run. Fits model
                "recording, or an .npz with arrays t, y, u, of a run excited with the main "
                "job's --excite; or, live, --transport and the main job's options: a run "
                "of --duration (default 10 s) under --controller (default: the conservative "
-               "ppi_tuned) with --excite, its --log then identified (docs/commissioning.md). "
+               "ppi_commission) with --excite, its --log then identified (docs/commissioning.md). "
                "--plant is what is known (g0, xi*, the weighed mass; input bounds, initial "
                "state, quantisation and envelope, copied to the output) and the fit's "
                "starting point (a, b, mu).")
@@ -33,7 +33,7 @@ DESCRIPTION = ("Identify a rig from a recording of a closed-loop run. Fits model
 EXIT_STATUSES = (exitcodes.OK, exitcodes.BAD_INPUT, exitcodes.SAFETY_FAULT,
                  exitcodes.TRANSPORT_ERROR, exitcodes.LOG_INCOMPLETE)
 #: the controller a live identification arms by default
-LIVE_CONTROLLER = CONFIG_DIR / "controllers" / "ppi_tuned.yaml"
+LIVE_CONTROLLER = CONFIG_DIR / "controllers" / "ppi_commission.yaml"
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
