@@ -66,8 +66,6 @@ def companions(out: Path) -> tuple[Path, Path]:
 
 
 def main(args: argparse.Namespace) -> int:
-    from maglev_hil import identify
-
     if args.out is not None:
         if args.out.suffix not in (".yaml", ".yml"):
             return fail(f"--out {args.out}: expected a .yaml file")
@@ -80,12 +78,29 @@ def main(args: argparse.Namespace) -> int:
     if (args.recording is None) == (args.transport is None):
         return fail("give a RECORDING, or --transport to record one live (not both)")
     pc = load_plant(args.plant)
-    if args.transport is not None:
-        status, args.recording = _live(args)
-        if status != exitcodes.OK:
-            return status
+    if args.transport is None:
+        return _identify(args, pc)
+    import shutil
+
+    status, args.recording = _live(args)
+    try:
+        return status if status != exitcodes.OK else _identify(args, pc)
+    finally:
+        if args.log is None:  # the record was only a means: --log keeps it
+            shutil.rmtree(args.recording.parent, ignore_errors=True)
+
+
+def _identify(args: argparse.Namespace, pc) -> int:  # noqa: ANN001 - config.PlantConfig
+    """Identify args.recording, print the result, write --out."""
+    import dataclasses
+
+    from maglev_hil import identify
+
     try:
         rec = _read(args.recording)
+        if args.transport is not None and args.log is None:  # a temporary file: say what
+            rec = dataclasses.replace(rec, source=f"a {args.duration:g} s live run on "
+                                                  f"--transport {args.transport}")
         log = None if args.quiet else _progress
         result = identify.identify(rec, pc, mass_kg=args.mass_kg, log=log)
     except identify.RecordError as exc:
