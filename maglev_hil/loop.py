@@ -15,7 +15,9 @@ frame-age check is off).
 
 The cycle, in three phases: read the newest sensor sample (bounded by half a period);
 update: validate it (safety), estimate (told the periods since the last sample it estimated
-on: more than one after skipped slots or missing / stale samples), control, limit (safety);
+on: more than one after skipped slots or missing / stale samples, and the voltage the coil
+got: the last command as the link carries it, clamped to the rig's bounds,
+`Transport.applied_voltage`), control, limit (safety);
 write the command, then hand the cycle's record to the logging process (`push`: a write into
 shared memory) and store the timing. A sample that is not used (stale) is logged without
 FLAG_FRAME. Only plain floats and preallocated arrays written by index; no disk, no viewer,
@@ -224,6 +226,7 @@ class ControlLoop:
         self.stop_reason = ""
         # the state carried from cycle to cycle
         self.u_applied = 0.0  # the voltage the coil holds: what the estimator must be told
+        self._applied = transport.applied_voltage
         self.seq = 0  # the newest sample's sequence number (the command answers it)
         self.t_s = 0.0  # the newest sample's rig time
         self.est_slot = -1  # the slot of the last sample the estimator was updated with
@@ -279,7 +282,10 @@ class ControlLoop:
         if not enable:
             u_cmd = 0.0
         self.transport.write(make_drive(self.seq, u_cmd, enable))
-        self.u_applied = u_cmd
+        # what the coil gets: the command as the link carries it (its resolution: 1 mV on a
+        # wire), clamped to the rig's bounds. The estimator is told this, not u_cmd: the
+        # rounding would otherwise look to it like an unexplained acceleration.
+        self.u_applied = self._applied(u_cmd) if enable else 0.0
         return enable
 
     # -- the run -----------------------------------------------------------------------------

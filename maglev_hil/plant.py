@@ -175,6 +175,27 @@ def advance_rig(x1, x2, ue, u, dt: float, *, inv_ma, gap0, sign, mu, g0, accel, 
     return x1, x2, ue
 
 
+def rig_coil_force(x1, u, p: PlantParams, coil_tau_s: float, period_s: float,
+                   substeps: int = DEFAULT_SUBSTEPS):
+    """The coil force (9) [N] a rig's disc felt at each sample of a run: the rig's own law
+    (its m*a, gap and sign: `p`) on its effective input, which follows the held inputs u
+    from 0 V through the coil's lag exactly as `advance_rig` integrates it (the lag does not
+    depend on the state, so it is replayed alone). The energy (16) of a run on a rig that
+    is not the model is this force's. x1, u: one entry per sample."""
+    import numpy as np
+
+    u = np.asarray(u, float)
+    if coil_tau_s > 0.0:
+        ue = np.empty_like(u)
+        e = 0.0
+        for k, uk in enumerate(u.tolist()):
+            ue[k] = e
+            e = advance_rig(0.0, 0.0, e, uk, period_s, inv_ma=1.0, gap0=1.0, sign=1.0,
+                            mu=0.0, g0=0.0, accel=0.0, tau=coil_tau_s, substeps=substeps)[2]
+        u = ue
+    return coil_force(np.asarray(x1, float), u, p)
+
+
 def pow_e(v):
     """e**v for a float or an array (math.exp refuses arrays, numpy's exp is not needed)."""
     return 2.718281828459045 ** v

@@ -4,8 +4,14 @@ Both modes run the same sampled-data loop; per sample k:
 
     y_k        = sensor(x1_k)                      noise, quantisation, optional delay
     x1h, x2h   = estimator(y_k, u_{k-1})           or the true state with feedback="true"
-    u_k        = controller(x1h, x2h)              explicit or implicit law, saturated
+    u_k        = controller(x1h, x2h)              explicit or implicit law, saturated,
+                                                   then as the rig applies it (below)
     x_{k+1}    = plant advanced by T with u_k held (RK4 sub-steps)
+
+The command is what the rig's coil gets: rounded to the link's step
+(``RunSpec.command_resolution_v``: 0, carried exactly as the virtual rig does, or 1e-3 V, a
+CoilCommand's 1 mV on a serial or CAN link) and clamped to the rig's input bounds, as the main
+job's loop tells its estimator (`transport.Transport.applied_voltage`).
 
 * ``sampled``: T is the controller period (1 ms), the rig's situation.
 * ``continuous``: the paper's continuous-time simulations. The closed loop is integrated by the
@@ -93,6 +99,9 @@ class RunSpec:
     seed: int = 0
     x0: tuple[float, float] | None = None  # None: the plant config's initial state
     substeps: int | None = None  # RK4 steps per period; None: 1 continuous, 4 sampled
+    #: the step in which the link carries a command [V]: 0.0 exactly (the virtual rig), 1e-3
+    #: a wire's CoilCommand (`transport.codec.VOLTAGE_STEP_V`)
+    command_resolution_v: float = 0.0
 
     def resolved(self, pc: PlantConfig, cc: ControllerConfig) -> RunSpec:
         cont = self.mode == "continuous"
@@ -106,7 +115,25 @@ class RunSpec:
             seed=self.seed,
             x0=self.x0 or pc.x0,
             substeps=self.substeps or (1 if cont else SAMPLED_SUBSTEPS),
+            command_resolution_v=self.command_resolution_v,
         )
+
+
+def applied_command(u, resolution_v: float, u_min: float, u_max: float):  # noqa: ANN001, ANN201
+    """The voltage a rig's coil gets for the command u (a float or an array): u rounded to
+    the link's step (to the nearest, ties to even: `transport.codec.volts_to_wire` at 1e-3 V,
+    to the bit) and clamped to [u_min, u_max]."""
+    if resolution_v > 0.0:
+        per = 1.0 / resolution_v
+        u = (round(u * per) if isinstance(u, float) else np.round(u * per)) * resolution_v
+    if isinstance(u, float):
+        return u_max if u > u_max else (u_min if u < u_min else u)
+    return np.clip(u, u_min, u_max)
+
+
+def sensor_noise_std(spec: RunSpec, rig: PlantConfig) -> float:
+    """The noise of the rig's sensor: the spec's override, else the rig config's own."""
+    return rig.sensor.noise_std_m if spec.noise_std_m is None else spec.noise_std_m
 
 
 def _steps(spec: RunSpec) -> int:
@@ -120,8 +147,11 @@ def simulate(pc: PlantConfig, cc: ControllerConfig, spec: RunSpec | None = None,
 
     `pc` is the controller's and estimator's model; `rig` (a `config.load_rig_plant` file)
     the plant the disc obeys, with its own sensor, coil lag and disturbance force (None:
-    the model itself). The initial state and the envelope are the model's."""
-    spec = (spec or RunSpec()).resolved(pc, cc)
+    the model itself). The initial state and the envelope are the model's. The sensor's
+    noise is the rig's (`rig.sensor.noise_std_m`) unless `spec.noise_std_m` overrides it;
+    the estimator is tuned to the model's (or the override), as in the main job."""
+    given = spec or RunSpec()
+    spec = given.resolved(pc, cc)
     p, env = pc.params, pc.envelope
     period, sub = spec.period_s, spec.substeps
     assert (period is not None and sub is not None and spec.noise_std_m is not None
@@ -131,9 +161,10 @@ def simulate(pc: PlantConfig, cc: ControllerConfig, spec: RunSpec | None = None,
     ctrl = build_controller(cc, pc, period, spec.discretization,
                             estimator=None if true_fb else est)
     rp = pc if rig is None else rig
-    sensor = SimulatedSensor(rp.sensor, spec.seed, spec.noise_std_m)
+    sensor = SimulatedSensor(rp.sensor, spec.seed, sensor_noise_std(given, rp))
     plain = rig is None or (rig.is_model and rig.params == p)
     rk = _rig_constants(rp)
+    res_v, u_lo, u_hi = spec.command_resolution_v, rp.params.u_min, rp.params.u_max
     ue = 0.0
     n = _steps(spec)
     out = {name: np.empty(n) for name in SimRecord.SERIES}
@@ -151,7 +182,7 @@ def simulate(pc: PlantConfig, cc: ControllerConfig, spec: RunSpec | None = None,
         xh, vh = est.update(y, u)
         if true_fb:
             xh, vh = x1, x2
-        u = ctrl.update(xh, vh)
+        u = applied_command(ctrl.update(xh, vh), res_v, u_lo, u_hi)
         t_[k], x1_[k], x2_[k], y_[k], xh_[k], vh_[k], u_[k], z_[k] = (
             k * period, x1, x2, y, xh, vh, u, ctrl.z)
         if plain:
@@ -164,8 +195,10 @@ def simulate(pc: PlantConfig, cc: ControllerConfig, spec: RunSpec | None = None,
     cut = {name: a[:k] for name, a in out.items()}
     # the coil force (9) the disc felt: the rig's, from its effective input
     cut["f_u"] = coil_force(cut["x1"], cut["u"] if plain else cut["f_u"], rp.params)
+    info = _info(spec, cc)
+    info["sensor_noise_std_m"] = sensor.sigma  # the rig's, or the override
     return SimRecord(**cut, diverged=diverged_at is not None, diverged_at_s=diverged_at,
-                     info=_info(spec, cc))
+                     info=info)
 
 
 @dataclass
@@ -240,7 +273,9 @@ def simulate_batch(
             xh, vh = est.step(y, u)
         if true_fb:
             xh, vh = x1, x2
-        u = ctrl.update(xh, vh, est.d if feed and isinstance(est, KalmanEstimator) else None)
+        u = applied_command(
+            ctrl.update(xh, vh, est.d if feed and isinstance(est, KalmanEstimator) else None),
+            spec.command_resolution_v, p.u_min, p.u_max)
         rec["x1"][k], rec["x2"][k], rec["y"][k], rec["u"][k] = x1, x2, y, u
         x1, x2 = advance(x1, x2, u, period, p, sub)
     t = np.arange(n) * period
@@ -357,7 +392,8 @@ def simulate_family(
     seeds[i]: the controller and estimator of `cc` on the model `pc`, the disc on a rig that
     differs from it. `rig_sensor` (default: the model's) is the rig's sensor: noise (unless
     spec.noise_std_m overrides it), quantisation and delay; the estimator knows the model's
-    delay only. `gains` / `estimator_params` ({"accel_std", "bias_std"}: arrays) give each
+    delay only and is tuned to the model's noise (or the override), as in `simulate`.
+    `gains` / `estimator_params` ({"accel_std", "bias_std"}: arrays) give each
     column its own gains and Kalman process noise (a tuner's population in one batch).
     Metrics are accumulated as the runs go, so a large family costs no (steps, N) arrays.
     noise=False: noise-free readings (quantised and delayed as the sensor does), with the
@@ -366,7 +402,8 @@ def simulate_family(
     from maglev_hil.control.estimators import KalmanEstimator
     from maglev_hil.control.ppi import PPIController
 
-    spec = (spec or RunSpec()).resolved(pc, cc)
+    given = spec or RunSpec()
+    spec = given.resolved(pc, cc)
     p, env = pc.params, pc.envelope
     seeds = [int(s) for s in seeds]
     m = len(seeds)
@@ -398,7 +435,7 @@ def simulate_family(
     true_fb = spec.feedback == "true"
     rk = rigs.constants(p)
     n = _steps(spec)
-    sigma = spec.noise_std_m
+    sigma = sensor.noise_std_m if given.noise_std_m is None else given.noise_std_m
     noise_m = sigma * noise_matrix(seeds, n) if noise else np.zeros((n, m))
     q, delay = sensor.quantization_m, sensor.delay_samples
     x0 = spec.x0[0]
@@ -446,7 +483,9 @@ def simulate_family(
             xh, vh = est.step(y, u)
         if true_fb:
             xh, vh = x1, x2
-        u = ctrl.update(xh, vh, est.d if feed and isinstance(est, KalmanEstimator) else None)
+        u = applied_command(
+            ctrl.update(xh, vh, est.d if feed and isinstance(est, KalmanEstimator) else None),
+            spec.command_resolution_v, p.u_min, p.u_max)
         # metrics, on the fly
         if k:
             energy += f_prev * (x1 - x1_prev)

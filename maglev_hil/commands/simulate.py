@@ -21,6 +21,7 @@ from maglev_hil.commands._common import (
 )
 from maglev_hil.config import DEFAULT_CONTROLLER, DEFAULT_PLANT, load_controller, load_plant
 from maglev_hil.logging.offline import write_offline
+from maglev_hil.plant import DEFAULT_SUBSTEPS
 from maglev_hil.telemetry import (
     TelemetryOptionError,
     add_telemetry_arguments,
@@ -87,6 +88,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--noise-std", type=non_negative_float, default=None, metavar="M",
                    help="sensor noise standard deviation in metres (default: the plant "
                         "config's)")
+    p.add_argument("--command-resolution", type=non_negative_float, default=None,
+                   metavar="V", dest="command_resolution",
+                   help="the step in which the link carries a command, in volts: each "
+                        "command rounded to it (and clamped to the rig's input bounds) is "
+                        "what the coil gets and the estimator is told, as the main job does "
+                        "(default: 0, exact, the virtual rig; 0.001: a serial or CAN link's "
+                        "1 mV)")
     p.add_argument("--seed", type=bounded_int(0), default=None, metavar="N",
                    help="noise seed, >= 0 (default: 0)")
     p.add_argument("--x0", type=_x0, default=None, metavar="X1,X2",
@@ -102,7 +110,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 #: The run settings a recording can supply, and their defaults.
 _SETTINGS = {"mode": "sampled", "feedback": None, "duration": 10.0, "period_s": None,
-             "discretization": None, "noise_std": None, "seed": 0, "x0": None}
+             "discretization": None, "noise_std": None, "seed": 0, "x0": None,
+             "command_resolution": 0.0}
 
 
 def _recorded_settings(rec: Any) -> dict[str, Any]:
@@ -114,8 +123,11 @@ def _recorded_settings(rec: Any) -> dict[str, Any]:
         return {"mode": run.get("mode"), "feedback": run.get("feedback"),
                 "duration": run.get("duration_s"), "period_s": run.get("period_s"),
                 "discretization": run.get("discretization"),
-                "noise_std": run.get("noise_std_m"), "seed": run.get("seed"),
-                "x0": tuple(x0) if x0 is not None else None}
+                # the noise as an override only if it was one (else: the rig file's own)
+                "noise_std": (run.get("noise_std_m") if run.get("noise_std_given", True)
+                              else None), "seed": run.get("seed"),
+                "x0": tuple(x0) if x0 is not None else None,
+                "command_resolution": run.get("command_resolution_v")}
     return {"mode": "sampled", "duration": run.get("duration_s"),
             "period_s": run.get("period_s"), "noise_std": run.get("noise_std_m"),
             "seed": run.get("seed")}
@@ -167,7 +179,8 @@ def _main(args: argparse.Namespace) -> int:
                     f"{pc.envelope.x1_m} m, |x2| < {pc.envelope.x2_mps} m/s of {pc.source}")
     spec = RunSpec(mode=args.mode, duration_s=args.duration, period_s=args.period_s,
                    discretization=args.discretization, feedback=args.feedback,
-                   noise_std_m=args.noise_std, seed=args.seed, x0=args.x0)
+                   noise_std_m=args.noise_std, seed=args.seed, x0=args.x0,
+                   command_resolution_v=args.command_resolution)
     resolved = spec.resolved(pc, cc)
     step = resolved.period_s
     if args.duration / step > MAX_SAMPLES:
@@ -186,12 +199,14 @@ def _main(args: argparse.Namespace) -> int:
     except TelemetryOptionError as exc:
         return fail(str(exc))
     from maglev_hil.config import load_rig_plant  # --rig-plant: the plant the disc obeys
-    rec = simulate(pc, cc, spec, None if getattr(args, "rig_plant", None) is None
-                   else load_rig_plant(args.rig_plant))
+    rig = None if getattr(args, "rig_plant", None) is None else load_rig_plant(args.rig_plant)
+    rec = simulate(pc, cc, spec, rig)
     # continuous mode has an ideal sensor: its residual is the true state's, not a noise floor
     ideal = args.mode == "continuous"
     rows = to_records(rec)
-    metrics = sim_metrics(rows, pc.params, ideal)
+    # the energy: the rig's own coil force on its effective input (simulate_family's)
+    metrics = sim_metrics(rows, pc.params, ideal, rig, resolved.period_s,
+                          resolved.substeps or DEFAULT_SUBSTEPS)
     extra = {"diverged": rec.diverged,
              "diverged_at_s": float("nan") if rec.diverged_at_s is None else rec.diverged_at_s}
     if args.out is not None:
@@ -223,8 +238,10 @@ def _recording_meta(args: argparse.Namespace, spec: Any, cc: Any) -> dict[str, A
 
     run = {"mode": spec.mode, "controller": cc.name, "duration_s": spec.duration_s,
            "period_s": spec.period_s, "discretization": spec.discretization,
-           "feedback": spec.feedback, "noise_std_m": spec.noise_std_m, "seed": spec.seed,
+           "feedback": spec.feedback, "noise_std_m": spec.noise_std_m,
+           "noise_std_given": args.noise_std is not None, "seed": spec.seed,
            "x0": list(spec.x0), "substeps": spec.substeps,
+           "command_resolution_v": spec.command_resolution_v,
            "free_run": True}  # plant time only: no wall-clock period to err from
     return meta.build("simulate", {"plant": args.plant, "controller": args.controller,
                                    "rig_plant": getattr(args, "rig_plant", None)}, run)
@@ -265,7 +282,8 @@ def _print_summary(r: dict, out: Path | None) -> None:
     run, m = r["run"], r["metrics"]
     print(f"{run['controller']}: {run['mode']}, {run['discretization']}, "
           f"T = {run['period_s']:g} s, feedback {run['feedback']}, "
-          f"noise {run['noise_std_m']:g} m, seed {run['seed']}, {run['duration_s']:g} s")
+          f"noise {run['sensor_noise_std_m']:g} m, seed {run['seed']}, "
+          f"{run['duration_s']:g} s")
     if r["diverged"]:
         print(f"DIVERGED at t = {r['diverged_at_s']:.4f} s (state left the envelope)")
     of = run["residual_of"]

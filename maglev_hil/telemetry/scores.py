@@ -9,31 +9,45 @@ from typing import Any
 
 import numpy as np
 
-from maglev_hil.config import ConfigError, load_plant
+from maglev_hil.config import ConfigError, PlantConfig, load_plant, load_rig_plant
 from maglev_hil.metrics import compute_metrics, record_metrics
-from maglev_hil.plant import PlantParams, coil_force
+from maglev_hil.plant import DEFAULT_SUBSTEPS, PlantParams, coil_force, rig_coil_force
 from maglev_hil.records import FLAG_FINAL
 from maglev_hil.telemetry.meta import ConfigTexts
 from maglev_hil.telemetry.reader import Recording, RecordingError
 
 
-def sim_metrics(rows: np.ndarray, params: PlantParams, ideal: bool) -> dict[str, Any]:
+def sim_metrics(rows: np.ndarray, params: PlantParams, ideal: bool,
+                rig: PlantConfig | None = None, period_s: float | None = None,
+                substeps: int = DEFAULT_SUBSTEPS) -> dict[str, Any]:
     """`simulate`'s metrics from its record rows (`commands.simulate.to_records`): the
-    true trajectory, the measured residual unless the sensor is ideal (continuous mode)."""
+    true trajectory, the measured residual unless the sensor is ideal (continuous mode).
+    The energy's coil force is the model's (`params`) on the commands, or with `rig` (the
+    `--rig-plant` the disc obeyed, run at period_s with `substeps`) the rig's own on its
+    effective input (`plant.rig_coil_force`), as `sim.simulate_family` scores it."""
     x1 = rows["x1_true_m"]
-    f_u = coil_force(x1, rows["u_cmd_v"], params)
+    if rig is None:
+        f_u = coil_force(x1, rows["u_cmd_v"], params)
+    else:
+        if period_s is None:
+            raise ValueError("the rig's coil force needs the run's period")
+        f_u = rig_coil_force(x1, rows["u_cmd_v"], rig.params, rig.coil_tau_s, period_s,
+                             substeps)
     return compute_metrics(rows["t_s"], x1, None if ideal else rows["y_m"], f_u).to_dict()
 
 
-def plant_of(rec: Recording) -> Any:
-    """The plant config the recording carries (RecordingError if it carries none)."""
+def plant_of(rec: Recording, name: str = "plant") -> Any:
+    """The plant config the recording carries (RecordingError if it carries none); name
+    "rig_plant": its `--rig-plant`, or None if it carries none."""
     with ConfigTexts(rec.meta) as paths:
-        if "plant" not in paths:
+        if name not in paths:
+            if name == "rig_plant":
+                return None
             raise RecordingError(f"{rec.path}: the recording carries no plant config")
         try:
-            return load_plant(paths["plant"])
+            return (load_plant if name == "plant" else load_rig_plant)(paths[name])
         except ConfigError as exc:
-            raise RecordingError(f"{rec.path}: its plant config: "
+            raise RecordingError(f"{rec.path}: its {name.replace('_', ' ')} config: "
                                  f"{str(exc).split(': ', 1)[-1]}") from None
 
 
@@ -63,7 +77,9 @@ def score(rec: Recording) -> dict[str, Any]:
     run = rec.run
     metrics: dict[str, Any] | None  # None: no cycle used a sample (`record_metrics`)
     if rec.kind == "simulate":
-        metrics = sim_metrics(rec.rows, pc.params, run.get("mode") == "continuous")
+        rig = plant_of(rec, "rig_plant")
+        metrics = sim_metrics(rec.rows, pc.params, run.get("mode") == "continuous", rig,
+                              run.get("period_s"), int(run.get("substeps") or DEFAULT_SUBSTEPS))
         timing = None
     else:
         metrics = record_metrics(rec.rows, pc.params, pc.x0[0], float(run["period_s"]))

@@ -334,6 +334,27 @@ class Transport(ABC):
         """The true state (x1, x2) at the newest frame, where the backend knows it (virtual)."""
         return None
 
+    # -- what the link and the rig do to a command -------------------------------------------
+    #: The step in which the link carries a coil voltage [V] (0.0: exactly, as a float)
+    command_resolution_v = 0.0
+    #: The rig driver's known voltage bounds [V]: it clamps an enabled command to them
+    command_limits_v: tuple[float, float] = (-math.inf, math.inf)
+
+    def applied_voltage(self, upper_v: float) -> float:
+        """The voltage the rig's upper coil gets for an enabled command of `upper_v`: as the
+        link carries it (`_carried`: its resolution) clamped to `command_limits_v`; a NaN
+        drives 0 V. What the loop tells the estimator, so that the rounding is not an
+        unexplained acceleration to it."""
+        v = self._carried(upper_v)
+        if v != v:
+            return 0.0
+        lo, hi = self.command_limits_v
+        return hi if v > hi else (lo if v < lo else v)
+
+    def _carried(self, upper_v: float) -> float:
+        """`upper_v` as the link delivers it to the rig (here: exactly)."""
+        return upper_v
+
     def _check_open(self) -> None:
         if not self._is_open:
             raise TransportClosedError(f"{self.name}: transport is not open")

@@ -34,7 +34,7 @@ from can.util import cast_from_string, load_config
 from maglev_hil.argtypes import bounded_int
 from maglev_hil.transport.base import LinkLostError, TransportOpenError, TransportOptions
 from maglev_hil.transport.codec import HOST_RECEIVES, CanFraming, Message
-from maglev_hil.transport.wire import WireTransport, open_failure
+from maglev_hil.transport.wire import WireTransport, driver_bounds, open_failure
 
 DEFAULT_NODE = 1
 #: What to do when an interface's bus cannot be opened: its own error ("[Errno 97] Address
@@ -130,7 +130,8 @@ class CanTransport(WireTransport):
         config = dict(config or {})
         if opts.url and "channel" not in config:
             config["channel"] = opts.url
-        return cls(config, node, opts.period_s, config_path, context, watchdog_ms=watchdog_ms)
+        return cls(config, node, opts.period_s, config_path, context, watchdog_ms=watchdog_ms,
+                   command_limits_v=driver_bounds(opts.plant))
 
     # -- the link ---------------------------------------------------------------------------
     def _new_decoder(self) -> Any:

@@ -76,8 +76,8 @@ __all__ = [
     "CanFraming", "CoilCommand", "Control", "ControlReply", "DecodeError", "FrameClock",
     "HostCodec", "Message", "MsgType", "Opcode", "ProtocolError", "ProtocolVersionError",
     "Reason", "Result", "RigCodec", "SensorFrame", "SerialFraming", "StatusSession",
-    "StatusSummary", "V1Detector", "WATCHDOG_MAX_MS", "WATCHDOG_MIN_MS", "position_from_wire",
-    "version_line", "volts_to_wire",
+    "StatusSummary", "V1Detector", "VOLTAGE_STEP_V", "WATCHDOG_MAX_MS", "WATCHDOG_MIN_MS",
+    "position_from_wire", "version_line", "volts_from_wire", "volts_on_wire", "volts_to_wire",
 ]
 
 PROTOCOL_MAJOR: int = PROTOCOL_VERSION_MAJOR
@@ -106,13 +106,29 @@ def position_from_wire(code: int) -> float:
     return decode_position(code)
 
 
+#: The coil voltage's step on the wire (SPEC §1: int16 counts of 1 mV).
+VOLTAGE_STEP_V: float = fp.VOLTAGE_RESOLUTION_V
+
+
 def volts_to_wire(v: float) -> int:
-    """1 mV counts of v [V]; ValueError for NaN or a voltage the wire cannot carry."""
+    """1 mV counts of v [V] (to the nearest, ties to even); ValueError for NaN or a voltage
+    the wire cannot carry."""
     mv = round(v * 1000.0) if v == v and -1e6 < v < 1e6 else None
     if mv is None or not _MV_MIN <= mv <= _MV_MAX:
         raise ValueError(f"coil voltage {v!r} V is not in the wire's range "
                          f"[{_MV_MIN / 1000:g}, {_MV_MAX / 1000:g}] V")
     return mv
+
+
+def volts_from_wire(mv: int) -> float:
+    """The voltage [V] of 1 mV counts: what the rig reads from a CoilCommand."""
+    return mv * VOLTAGE_STEP_V
+
+
+def volts_on_wire(v: float) -> float:
+    """v [V] as a CoilCommand carries it to the rig: encoded (`volts_to_wire`) and read back
+    (`volts_from_wire`); ValueError where `volts_to_wire` refuses."""
+    return volts_from_wire(volts_to_wire(v))
 
 
 class HostCodec:
@@ -236,7 +252,7 @@ class RigCodec:
 
     @staticmethod
     def command_volts(cmd: CoilCommand) -> tuple[float, float, bool]:
-        return cmd.upper_mv * 1e-3, cmd.lower_mv * 1e-3, bool(cmd.enable)
+        return volts_from_wire(cmd.upper_mv), volts_from_wire(cmd.lower_mv), bool(cmd.enable)
 
     def _next(self) -> int:
         c = self._status_counter

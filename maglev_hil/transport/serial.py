@@ -29,7 +29,7 @@ import serial
 from maglev_hil.argtypes import bounded_int
 from maglev_hil.transport.base import LinkLostError, TransportOpenError, TransportOptions
 from maglev_hil.transport.codec import Message, SerialFraming
-from maglev_hil.transport.wire import WireTransport, open_failure
+from maglev_hil.transport.wire import WireTransport, driver_bounds, open_failure
 
 #: SPEC §4: 921 600 baud carries 1 kHz with room (13.5 % load); the recommended rate.
 DEFAULT_BAUD = 921_600
@@ -87,7 +87,8 @@ class SerialTransport(WireTransport):
             raise ValueError("serial: a real link runs in real time (no free-run)")
         if not opts.url:
             raise ValueError("--transport serial needs --port PATH or URL")
-        return cls(opts.url, baud, opts.period_s, watchdog_ms=watchdog_ms)
+        return cls(opts.url, baud, opts.period_s, watchdog_ms=watchdog_ms,
+                   command_limits_v=driver_bounds(opts.plant))
 
     # -- the link ---------------------------------------------------------------------------
     def _new_decoder(self) -> Any:

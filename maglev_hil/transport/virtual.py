@@ -114,6 +114,9 @@ class VirtualTransport(Transport):
                            NEVER if drill_at is None else drill_at), capacity=record_rows)
         self._step, self._sample, self._command = self.rig.step, self.rig.sample, self.rig.command
         self.watchdog_s = self.rig.sm.watchdog_ms * 1e-3
+        # what the rig does to a command: carried exactly (a float), clamped to its driver's
+        # bounds (`Rig.command`)
+        self.command_limits_v = (self.rig.u_min, self.rig.u_max)
         self._t0_ns = 0  # host monotonic time of rig time 0 (real time); 0: not started
         self.last_command: DriveCommand | None = None
         self.commands_received = 0

@@ -58,6 +58,7 @@ from maglev_hil.transport.base import (
     rig_summary,
 )
 from maglev_hil.transport.codec import (
+    VOLTAGE_STEP_V,
     WATCHDOG_MAX_MS,
     WATCHDOG_MIN_MS,
     ArmRefusedError,
@@ -74,6 +75,7 @@ from maglev_hil.transport.codec import (
     StatusSession,
     StatusSummary,
     version_line,
+    volts_on_wire,
 )
 from maglev_hil.transport.virtual import watchdog_ms_for
 
@@ -94,6 +96,15 @@ _SENSOR, _REPLY, _STATUS = (int(MsgType.SENSOR_FRAME), int(MsgType.CONTROL_REPLY
                             int(MsgType.STATUS))
 
 
+def driver_bounds(plant: Any) -> tuple[float, float] | None:
+    """The rig driver's voltage bounds as the host knows them: the plant config's input
+    bounds (`input.u_min`, `u_max`; the rig clamps an enabled command to its own), or None
+    without a plant config."""
+    if plant is None:
+        return None
+    return plant.params.u_min, plant.params.u_max
+
+
 class _ArmedByAnother(TransportError):
     """Arm refused because another host's session runs (no Disarm follows: it is theirs)."""
 
@@ -108,8 +119,12 @@ class WireTransport(Transport):
     #: Where the link goes, for messages ("serial /dev/pts/3", "can slcan:/dev/pts/4 node 1")
     where = "wire"
 
+    #: A CoilCommand carries the voltage in 1 mV counts (SPEC §1): `_carried` rounds so
+    command_resolution_v = VOLTAGE_STEP_V
+
     def __init__(self, period_s: float = 1e-3, codec: HostCodec | None = None,
-                 watchdog_ms: int | None = None) -> None:
+                 watchdog_ms: int | None = None,
+                 command_limits_v: tuple[float, float] | None = None) -> None:
         super().__init__()
         if not period_s > 0.0:
             raise ValueError(f"period_s must be positive, got {period_s}")
@@ -118,6 +133,8 @@ class WireTransport(Transport):
         self.codec = codec if codec is not None else HostCodec()
         self.watchdog_ms = watchdog_ms_for(period_s) if watchdog_ms is None else watchdog_ms
         self.watchdog_s = self.watchdog_ms * 1e-3
+        if command_limits_v is not None:  # the rig driver's bounds, as the host knows them
+            self.command_limits_v = command_limits_v
         self.rig_version: tuple[int, int] | None = None
         self.rig_state = _IDLE
         self.rig_faults = 0
@@ -387,6 +404,10 @@ class WireTransport(Transport):
     def _write(self, cmd: DriveCommand) -> None:
         self._link_send(self.codec.coil_command(cmd.seq, cmd.upper_v, cmd.lower_v,
                                                 cmd.enable))
+
+    def _carried(self, upper_v: float) -> float:
+        """The voltage as the CoilCommand carries it: the codec's own encoding, read back."""
+        return volts_on_wire(upper_v)
 
     # -- the machinery -----------------------------------------------------------------------
     def _request(self, req: Any, timeout_s: float = CONTROL_TIMEOUT_S,
