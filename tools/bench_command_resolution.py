@@ -1,0 +1,178 @@
+#!/usr/bin/env python3
+"""The residual over a wire against the same run in process: does the estimator know what
+the coil got?
+
+A CoilCommand carries the voltage in 1 mV steps (firmware_protocol/SPEC.md §1), so the
+coil gets the command rounded; an estimator told the unrounded command sees the rounding
+error as an unexplained acceleration. Per seed, side by side on this machine:
+
+  link        `maglev-hil rig --pty --seed N` and the main job over the pty
+              (`--transport serial --watchdog-ms 250 --safety shared-machine`, docs/rig.md),
+              10 s in real time: the residual's standard deviation over 8-10 s, from the
+              measured position, as the run's summary gives it
+  in process  `maglev-hil simulate` of the same controller and plant with the same seed,
+              commands in the wire's 1 mV steps (`--command-resolution 0.001`) and the
+              position in the wire's 2 um steps (the rig's sensor, `--rig-plant`): what the
+              link run should give if the wire costs nothing else
+  exact       the same simulation with commands carried exactly (the virtual rig's)
+
+and the link's figure as a ratio of the in-process one. `--host-tree DIR` runs the rig
+process and the host from another checkout (e.g. the code before a change: `git worktree add
+/tmp/before REV`); the simulations always run from this one. The link's run is real time on
+a shared machine: its deadline misses and late frames are printed beside it.
+
+    python tools/bench_command_resolution.py [--seeds 0,1] [--controller ft_ppi_tuned]
+        [--host-tree DIR] [--json]
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import os
+import platform
+import signal
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import yaml
+from tool_args import OneLineParser
+
+ROOT = Path(__file__).resolve().parent.parent
+PY = sys.executable
+DURATION_S = 10.0  # the paper's window, 8-10 s, needs 10 s
+
+
+def _seeds(text: str) -> list[int]:
+    try:
+        seeds = [int(s) for s in text.split(",") if s]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"comma-separated integers, got {text!r}") from None
+    if not seeds or min(seeds) < 0:
+        raise argparse.ArgumentTypeError(f"seeds >= 0, got {text!r}")
+    return seeds
+
+
+def _env(tree: Path) -> dict[str, str]:
+    return {**os.environ, "PYTHONPATH": str(tree)}
+
+
+def _commit(tree: Path) -> str:
+    r = subprocess.run(["git", "-C", str(tree), "rev-parse", "--short", "HEAD"],
+                       capture_output=True, text=True)
+    dirty = subprocess.run(["git", "-C", str(tree), "status", "--porcelain",
+                            "--untracked-files=no"], capture_output=True, text=True).stdout
+    return (r.stdout.strip() or "unknown") + ("+changes" if dirty.strip() else "")
+
+
+def link_run(tree: Path, seed: int, controller: str) -> dict[str, Any]:
+    """One run of the main job over a pty against the rig process (both from `tree`)."""
+    env = _env(tree)
+    rig = subprocess.Popen([PY, "-m", "maglev_hil", "rig", "--pty", "--seed", str(seed),
+                            "--json"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                           text=True, env=env)
+    assert rig.stdout is not None and rig.stderr is not None
+    path = rig.stdout.readline().strip()
+    try:
+        if not path.startswith("/dev/"):
+            raise RuntimeError(f"the rig did not start: {rig.stderr.read()[-300:]}")
+        proc = subprocess.run([PY, "-m", "maglev_hil", "--transport", "serial", "--port", path,
+                               "--watchdog-ms", "250", "--safety", "shared-machine",
+                               "--controller", controller, "--duration", f"{DURATION_S:g}",
+                               "--json"], capture_output=True, text=True, env=env,
+                              timeout=DURATION_S * 4 + 120)
+    finally:
+        rig.send_signal(signal.SIGTERM)
+        rig.communicate(timeout=60)
+    out = json.loads(proc.stdout) if proc.stdout.strip().startswith("{") else {}
+    m, t, link = out.get("metrics") or {}, out.get("timing") or {}, out.get("link") or {}
+    error = next((ln for ln in proc.stderr.splitlines() if "error:" in ln), None)
+    return {"status": proc.returncode, "error": error,
+            "std_residual_m": m.get("std_residual_m"), "settling_s": m.get("settling_time_s"),
+            "deadline_misses": t.get("deadline_misses"),
+            "skipped_cycles": t.get("skipped_cycles"),
+            "late_frames": link.get("late_frames"), "lost_frames": link.get("lost_frames"),
+            "rtt_p50_us": (link.get("rtt_us") or {}).get("p50")}
+
+
+def wire_sensor_plant(tmp: Path) -> Path:
+    """The packaged plant with its sensor's readings in the wire's position steps (SPEC §1):
+    the rig the host sees through a SensorFrame."""
+    from firmware_protocol import POSITION_RESOLUTION_M
+    from maglev_hil.config import DEFAULT_PLANT
+
+    d = yaml.safe_load(DEFAULT_PLANT.read_text())
+    d["sensor"]["quantization_m"] = POSITION_RESOLUTION_M
+    path = tmp / "wire_sensor.yaml"
+    path.write_text(yaml.safe_dump(d))
+    return path
+
+
+def simulated(seed: int, controller: str, rig_plant: Path, resolution_v: float) -> float:
+    proc = subprocess.run([PY, "-m", "maglev_hil", "simulate", "--controller", controller,
+                           "--rig-plant", str(rig_plant), "--seed", str(seed),
+                           "--duration", f"{DURATION_S:g}",
+                           "--command-resolution", f"{resolution_v:g}", "--json"],
+                          capture_output=True, text=True, env=_env(ROOT), check=True)
+    return float(json.loads(proc.stdout)["metrics"]["std_residual_m"])
+
+
+def _um(v: float | None) -> str:
+    return "n/a" if v is None else f"{v * 1e6:.2f}"
+
+
+def table(res: dict[str, Any]) -> str:
+    out = [f"Residual std over 8-10 s [um]: {res['controller']}, host and rig {res['host_commit']}"
+           f" ({res['host_tree']}), simulations {res['sim_commit']}; {res['machine']}, "
+           f"{res['date']}", "",
+           "| seed | link (pty) | in process, 1 mV | link / in process | exact commands | "
+           "link run | deadline misses (skipped) | late / lost frames | rtt p50 [us] |",
+           "|---|---|---|---|---|---|---|---|---|"]
+    for r in res["rows"]:
+        lk = r["link"]
+        ratio = (f"{lk['std_residual_m'] / r['sim_1mv_m']:.3f}"
+                 if lk["std_residual_m"] is not None else "n/a")
+        end = "completed" if lk["status"] == 0 else f"exit {lk['status']}: {lk['error']}"
+        out.append(f"| {r['seed']} | {_um(lk['std_residual_m'])} | {_um(r['sim_1mv_m'])} | "
+                   f"{ratio} | {_um(r['sim_exact_m'])} | {end} | {lk['deadline_misses']} "
+                   f"({lk['skipped_cycles']}) | {lk['late_frames']} / {lk['lost_frames']} | "
+                   f"{lk['rtt_p50_us']} |")
+    return "\n".join(out)
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = OneLineParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--seeds", type=_seeds, default=[0, 1], help="noise seeds (0,1)")
+    p.add_argument("--controller", default="ft_ppi_tuned",
+                   help="a controller config, by name or path (ft_ppi_tuned)")
+    p.add_argument("--host-tree", type=Path, default=ROOT,
+                   help="the checkout the rig process and the host run from (this one)")
+    p.add_argument("--json", action="store_true", help="one JSON object on stdout")
+    args = p.parse_args(argv)
+    if not (args.host_tree / "maglev_hil" / "__main__.py").is_file():
+        p.error(f"--host-tree {args.host_tree}: not a maglev-hil checkout")
+    sys.path.insert(0, str(ROOT))
+    rows = []
+    with tempfile.TemporaryDirectory() as tmp:
+        rig_plant = wire_sensor_plant(Path(tmp))
+        for seed in args.seeds:
+            sim_1mv = simulated(seed, args.controller, rig_plant, 1e-3)
+            sim_exact = simulated(seed, args.controller, rig_plant, 0.0)
+            rows.append({"seed": seed, "link": link_run(args.host_tree, seed, args.controller),
+                         "sim_1mv_m": sim_1mv, "sim_exact_m": sim_exact})
+    res = {"controller": args.controller, "host_tree": str(args.host_tree),
+           "host_commit": _commit(args.host_tree), "sim_commit": _commit(ROOT),
+           "machine": f"{platform.node()}, {platform.machine()}, {os.cpu_count()} CPUs, "
+                      f"load average {os.getloadavg()[0]:.1f}",
+           "date": datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC"),
+           "rows": rows}
+    print(json.dumps(res) if args.json else table(res))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
