@@ -30,10 +30,11 @@ class RigThread:
     """The rig process's loop on `port`, in a thread of this process (tests only: the main
     job's control process never has a second thread)."""
 
-    def __init__(self, port: RigPort, codec: RigCodec | None = None, **rig: Any) -> None:
+    def __init__(self, port: RigPort, codec: RigCodec | None = None, plant: Any = None,
+                 **rig: Any) -> None:
         rig.setdefault("period_s", 1e-3)
         self.port = port
-        self.rig = Rig(load_plant(DEFAULT_PLANT), **rig)
+        self.rig = Rig(load_plant(DEFAULT_PLANT) if plant is None else plant, **rig)
         self.lines: list[str] = []
         self.endpoint = RigEndpoint(self.rig, codec or RigCodec(), log=self.lines.append,
                                     errors=port.errors, set_session=port.set_session)

@@ -320,3 +320,69 @@ def test_noise_std_zero_removes_the_seed_dependence():
 )
 def test_impossible_runs_are_refused_before_they_start(args, needles):
     assert_bad_input(simulate(*args, "--json"), *needles)
+
+
+# -- a rig that is not the model: its own sensor, its own coil -----------------------------------
+def _rig_file(tmp_path: Path, noise_std_m: float) -> Path:
+    d = yaml.safe_load((CONFIG_DIR / "rigs" / "mismatched.yaml").read_text())
+    d["sensor"]["noise_std_m"] = noise_std_m
+    path = tmp_path / f"rig_{noise_std_m:g}.yaml"
+    path.write_text(yaml.safe_dump(d))
+    return path
+
+
+def test_the_rig_files_sensor_noise_is_the_rigs_unless_noise_std_overrides_it(tmp_path):
+    """--rig-plant FILE: the disc's sensor has the file's noise (the model's is the
+    estimator's); 4.32e-6 and 4.32e-5 m once gave the same figures."""
+    quiet, loud = _rig_file(tmp_path, 4.32e-6), _rig_file(tmp_path, 4.32e-5)
+    jq = parse_json(simulate("--rig-plant", quiet, "--seed", "2", "--json").stdout)
+    jl = parse_json(simulate("--rig-plant", loud, "--seed", "2", "--json").stdout)
+    sq, sl = jq["metrics"]["std_residual_m"], jl["metrics"]["std_residual_m"]
+    assert 4e-6 < sq < 6e-6 and 4e-5 < sl < 6e-5  # each the sensor's own noise, and a bit
+    assert (jq["run"]["sensor_noise_std_m"], jl["run"]["sensor_noise_std_m"]) == (4.32e-6,
+                                                                                  4.32e-5)
+    over = parse_json(simulate("--rig-plant", loud, "--seed", "2", "--noise-std", "4.32e-6",
+                               "--json").stdout)
+    assert over["metrics"] == jq["metrics"]  # --noise-std: the user's, on the rig's sensor
+
+
+def test_simulate_and_simulate_family_agree_on_a_rigs_energy(pc_and_ft):
+    """The energy (16) of a --rig-plant run: the rig's own coil force (its a, gap, sign) on
+    its effective input after the coil's lag, as simulate_family scores it (the model's law
+    on the commanded voltage gave 1.4e-3 J against the family's 1.0e-2 J)."""
+    from maglev_hil.config import load_rig_plant
+    from maglev_hil.sim import RigFamily, RunSpec, simulate_family
+
+    pc, cc = pc_and_ft
+    path = CONFIG_DIR / "rigs" / "mismatched.yaml"
+    rig = load_rig_plant(path)
+    p, q = pc.params, rig.params
+    fam = RigFamily(m_scale=q.m_kg / p.m_kg, a_scale=q.a / p.a, mu_scale=q.mu / p.mu,
+                    gap_scale=q.gap0_m / p.gap0_m, force_rel=rig.force_n / (p.m_kg * p.g0_mps2),
+                    coil_tau_s=rig.coil_tau_s)
+    r = simulate_family(pc, cc, fam, [0], RunSpec(seed=0), rig_sensor=rig.sensor)
+    j = parse_json(simulate("--rig-plant", path, "--controller", cc.source, "--seed", "0",
+                            "--json").stdout)
+    e_cli, e_fam = j["metrics"]["energy_j"], float(r.energy_j[0])
+    assert 5e-3 < e_fam < 2e-2
+    # the same run and coil law; settling is taken on the true position here, on the measured
+    # one there, so the sums may end a sample or two apart (here one: 0.5 %)
+    assert e_cli == pytest.approx(e_fam, rel=1e-2)
+
+
+def test_command_resolution_rounds_what_the_coil_gets(tmp_path):
+    out = tmp_path / "r.npz"
+    j = parse_json(simulate("--duration", "0.5", "--command-resolution", "0.001", "--out",
+                            out, "--json").stdout)
+    assert j["run"]["command_resolution_v"] == 0.001
+    u = records.load(out)["u_cmd_v"]
+    assert np.array_equal(u, np.round(u * 1000.0) * 1e-3) and np.unique(u).size > 5
+    exact = parse_json(simulate("--duration", "0.5", "--json").stdout)
+    assert exact["run"]["command_resolution_v"] == 0.0 and exact["metrics"] != j["metrics"]
+
+
+@pytest.fixture(scope="module")
+def pc_and_ft():
+    from maglev_hil.config import load_controller, load_plant
+
+    return load_plant(DEFAULT_PLANT), load_controller(CONTROLLERS / "ft_ppi_tuned.yaml")

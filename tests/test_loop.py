@@ -491,3 +491,101 @@ def test_a_link_lost_mid_run_ends_it_as_a_link_error_after_the_safe_command(plan
     assert res.cycles == 100 and sup.fault is None  # a link error, not a safety fault
     assert [c.enable for c in tr.writes_after] == [False]  # the safe command was still sent
     tr.close()
+
+
+# -- what the estimator is told: the command as the coil gets it ----------------------------------
+class _Told:
+    """An estimator wrapper that records the voltage the loop tells it (`u_prev`)."""
+
+    def __init__(self, inner) -> None:
+        self.inner, self.told = inner, []
+
+    def update(self, y_m: float, u_prev: float, steps: int = 1):
+        self.told.append(u_prev)
+        return self.inner.update(y_m, u_prev, steps)
+
+
+def test_the_estimator_is_told_the_command_clamped_to_the_rigs_bounds(plant_cfg, tmp_path):
+    """A virtual rig whose driver is bounded to [5, 50] mV under a model bounded at +-10 V:
+    the controller commands 108 mV at the start and less than 5 mV after it, the coil gets
+    the bounds, and the estimator is told what the coil got (free-run: no timing in it)."""
+    import dataclasses
+
+    rig = dataclasses.replace(plant_cfg, params=dataclasses.replace(plant_cfg.params,
+                                                                    u_min=0.005, u_max=0.05))
+    cc = load_controller(CONFIG_DIR / "controllers" / "ppi.yaml")
+    tr = VirtualTransport(plant_cfg, free_run=True, rig_plant=rig)
+    assert tr.command_resolution_v == 0.0 and tr.command_limits_v == (0.005, 0.05)
+    tr.open()
+    tr.arm()
+    est = _Told(build_estimator(cc, plant_cfg))
+    mem = Rows()
+    coil: list[float] = []
+    write = tr.write
+
+    def write_and_look(cmd):  # the voltage the rig's driver holds after each command
+        write(cmd)
+        coil.append(tr.u)
+
+    tr.write = write_and_look
+    loop = ControlLoop(tr, est, build_controller(cc, plant_cfg, estimator=est.inner),
+                       Supervisor(SafetyConfig()), mem, 1e-3, 200, free_run=True)
+    loop.run()
+    tr.close()
+    rows = mem.array()[:-1]
+    n = len(est.told)
+    assert n == rows.size and n > 20
+    u_cmd = rows["u_cmd_v"]
+    # the controller asked for more, and for less, than the rig can give
+    assert u_cmd.max() > 0.1 and u_cmd[1:20].min() < 0.003
+    # each estimate is told the coil's voltage after the previous cycle's command
+    assert est.told[0] == 0.0 and est.told[1:] == coil[: n - 1]
+    assert est.told[1:] == np.clip(u_cmd[: n - 1], 0.005, 0.05).tolist()
+    assert max(est.told) == 0.05 and min(est.told[1:]) == 0.005
+
+
+def test_over_a_pty_the_estimator_is_told_the_command_as_the_wire_carries_it(plant_cfg,
+                                                                            resting_rig_cfg):
+    """The serial link carries a command in 1 mV counts: the estimator is told each command
+    as the codec encodes it, which is what the rig received and drove, never the unrounded
+    voltage. The rig (in a thread, on a pty) holds a disc too heavy to lift, and the
+    controller's gains are small, so its commands stay a few mV with sub-mV parts whatever
+    the machine's timing does; the test compares commands, never times."""
+    import dataclasses
+
+    from rig_helpers import RigThread
+
+    from maglev_hil.rig.ports import SerialPort
+    from maglev_hil.transport.codec import volts_on_wire
+    from maglev_hil.transport.serial import SerialTransport
+
+    cc = load_controller(CONFIG_DIR / "controllers" / "ppi.yaml")
+    cc = dataclasses.replace(cc, gains=dataclasses.replace(cc.gains, k1=1.0, k2=1.0, k3=0.01))
+    with RigThread(SerialPort(None), plant=resting_rig_cfg, watchdog_ms=250) as rig:
+        tr = SerialTransport.from_options(TransportOptions(plant=plant_cfg,
+                                                           url=rig.port.path),
+                                          watchdog_ms=250)
+        assert tr.command_resolution_v == 1e-3 and tr.command_limits_v == (-10.0, 10.0)
+        tr.open()
+        tr.arm()
+        est = _Told(build_estimator(cc, plant_cfg))
+        mem = Rows()
+        loop = ControlLoop(tr, est, build_controller(cc, plant_cfg, estimator=est.inner),
+                           Supervisor(SafetyConfig(max_frame_age_s=0.1, timeout_frames=200)),
+                           mem, 1e-3, 300)
+        loop.run()
+        tr.close()
+        received = {int(mv) for mv, on in zip(rig.endpoint.record.rx.window()["upper_mv"],
+                                              rig.endpoint.record.rx.window()["enable"],
+                                              strict=True) if on}
+    rows = mem.array()[:-1]
+    sent = rows[rows["enable"]]["u_cmd_v"]
+    assert sent.size > 50
+    assert any(volts_on_wire(u) != u for u in sent.tolist())  # the rounding was real
+    told = est.told[1:]  # (the first estimate follows no command)
+    assert len(told) > 50
+    assert all(volts_on_wire(v) == v for v in told)  # on the wire's 1 mV grid
+    assert {round(v * 1000.0) for v in told} <= received | {0}  # what the rig was sent
+    # and each is the command before it, encoded: the estimates follow written commands
+    wrote = {volts_on_wire(u) for u in sent.tolist()}
+    assert set(told) <= wrote | {0.0}

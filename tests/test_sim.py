@@ -101,3 +101,42 @@ def test_record_saves_and_reads_back(tmp_path, plant_cfg, controllers):
     assert csv.dtype.names == rec.SERIES
     with pytest.raises(ValueError, match="unknown output format"):
         rec.save(tmp_path / "r.txt")
+
+
+# -- the command as the rig's coil gets it ---------------------------------------------------------
+def test_applied_command_at_1_mv_is_the_codecs_encoding_to_the_bit():
+    """The simulator's rounding at 1 mV is the wire's own (`codec.volts_on_wire`): the two
+    cannot drift apart unnoticed."""
+    import numpy as np
+
+    from maglev_hil.sim import applied_command
+    from maglev_hil.transport.codec import VOLTAGE_STEP_V, volts_on_wire
+
+    rng = np.random.default_rng(7)
+    u = np.concatenate([rng.uniform(-10.0, 10.0, 20_000), rng.normal(0.0122, 1e-3, 20_000),
+                        (np.arange(-2000, 2000) + 0.5) * 1e-3])  # ties, too
+    wire = np.array([volts_on_wire(v) for v in u.tolist()])
+    assert np.array_equal(applied_command(u, VOLTAGE_STEP_V, -10.0, 10.0), wire)
+    assert [applied_command(v, VOLTAGE_STEP_V, -10.0, 10.0) for v in u[:500].tolist()] == \
+        wire[:500].tolist()
+    assert applied_command(12.3456, 1e-3, -10.0, 10.0) == 10.0
+    assert applied_command(np.array([-11.0, 0.0123456]), 0.0, -10.0, 10.0).tolist() == \
+        [-10.0, 0.0123456]
+
+
+def test_command_resolution_in_every_simulator(plant_cfg, controllers):
+    """simulate, simulate_batch and simulate_family hold the same rounded command."""
+    import numpy as np
+
+    from maglev_hil.sim import RigFamily, RunSpec, simulate, simulate_batch, simulate_family
+
+    cc = controllers["ft_ppi_experiment"]
+    spec = RunSpec(duration_s=0.4, seed=3, command_resolution_v=1e-3)
+    one = simulate(plant_cfg, cc, spec)
+    assert np.array_equal(one.u, np.round(one.u * 1000.0) * 1e-3)
+    batch = simulate_batch(plant_cfg, cc, [3], spec)
+    fam = simulate_family(plant_cfg, cc, RigFamily(), [3], spec, keep=1, window=(0.2, 0.4))
+    np.testing.assert_allclose(batch.u[:, 0], one.u, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(fam.series["u"][:, 0], one.u, rtol=0, atol=1e-12)
+    exact = simulate(plant_cfg, cc, RunSpec(duration_s=0.4, seed=3))
+    assert not np.array_equal(exact.u, one.u)
