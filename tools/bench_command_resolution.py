@@ -1,6 +1,6 @@
 #!/usr/bin/env python3
-"""The residual over a wire against the same run in process: does the estimator know what
-the coil got?
+"""The residual over a wire beside the same run in process, to see whether the estimator
+knows what the coil got.
 
 A CoilCommand carries the voltage in 1 mV steps (firmware_protocol/SPEC.md §1), so the
 coil gets the command rounded; an estimator told the unrounded command sees the rounding
