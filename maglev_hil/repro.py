@@ -22,21 +22,11 @@ import numpy as np
 from maglev_hil import exitcodes
 from maglev_hil.config import CONFIG_DIR, DEFAULT_PLANT, load_controller, load_plant
 from maglev_hil.metrics import aggregate, compute_metrics
+from maglev_hil.paper import PAPER_TABLE_II, PAPER_TABLE_III
 from maglev_hil.plant import hold_input
 from maglev_hil.sim import RunSpec, SimRecord, simulate, simulate_batch
 
 # The paper's numbers (Tables II and III, section V), for the side-by-side tables only.
-PAPER_TABLE_II = {
-    "ft_ppi_experiment": {"settling_time_s": 0.27, "mean_residual_m": 2.32e-5,
-                          "std_residual_m": 1.00e-5, "energy_j": 3.1559},
-    "ppi": {"settling_time_s": 0.22, "mean_residual_m": 4.87e-5,
-            "std_residual_m": 9.13e-6, "energy_j": 3.4207},
-}
-PAPER_TABLE_III = {
-    "ft_ppi_experiment": {"settling_time_s": 0.226, "mean_residual_m": 7.62e-5,
-                          "std_residual_m": 1.14e-5},
-    "ppi": {"settling_time_s": 0.211, "mean_residual_m": 3.13e-5, "std_residual_m": 1.10e-5},
-}
 SIGMA_DEFAULT, SIGMA_STRESS = 4.32e-6, 1.87e-5
 LABEL = {"ft_ppi_sim": "finite-time P-PI (7), gains (13)",
          "ft_ppi_experiment": "finite-time P-PI (7), gains (15)",

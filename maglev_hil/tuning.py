@@ -10,8 +10,10 @@ The cost of a candidate, over every run of the family:
     cost = w_settle * worst settling / settle_ref + w_dev * mean deviation / dev_ref
          + w_res * mean |mean residual| / res_ref + w_energy * mean energy / energy_ref
 
-with the issue's targets as references (FT: 0.27 s, 6e-6 m, 2.32e-6 m; P-PI: 0.22 s,
-9.13e-6 m, 4.87e-6 m) and energy_ref the paper gains' energy on the model (6e-3 J); a
+with the issue's targets as references (FT: 0.27 s, 6e-6 m, 2.32e-5 m; P-PI: 0.22 s,
+9.13e-6 m, 4.87e-5 m: Table II's settling times and mean residuals, `paper.PAPER_TABLE_II`,
+P-PI's deviation too; FT's deviation target is the issue's own, under Table II's 1.00e-5 m)
+and energy_ref the paper gains' energy on the model (6e-3 J); a
 candidate that diverges or fails to settle on any member costs PENALTY plus the share of
 such runs (stability on every member is a constraint, not a weight). The family: random
 rigs in the must-show box plus its four hardest corners (largest and smallest input gain,
@@ -32,6 +34,7 @@ from typing import Any
 import numpy as np
 
 from maglev_hil.config import ControllerConfig, EstimatorConfig, Gains, PlantConfig, SensorConfig
+from maglev_hil.paper import PAPER_TABLE_II
 from maglev_hil.plant import GapSign
 
 PENALTY = 1.0e3
@@ -39,8 +42,11 @@ PENALTY = 1.0e3
 #: the paper's gains, where a search starts: (7)+(15) and (2)+(14)
 START = {"ft_ppi": {"k1": 12.65, "k2": 3.45, "k3": 8.35, "alpha": 0.75},
          "ppi": {"k1": 40.0, "k2": 18.0, "k3": 180.0, "alpha": 1.0}}
-#: the issue's targets per law: worst settling [s], deviation [m], |mean residual| [m]
-TARGETS = {"ft_ppi": (0.27, 6.0e-6, 2.32e-6), "ppi": (0.22, 9.13e-6, 4.87e-6)}
+#: the issue's targets per law: worst settling [s], deviation [m], |mean residual| [m]; all
+#: Table II's but FT's deviation (the issue's 6e-6 m, under the table's 1.00e-5 m)
+_FT, _PPI = PAPER_TABLE_II["ft_ppi_experiment"], PAPER_TABLE_II["ppi"]
+TARGETS = {"ft_ppi": (_FT["settling_time_s"], 6.0e-6, _FT["mean_residual_m"]),
+           "ppi": (_PPI["settling_time_s"], _PPI["std_residual_m"], _PPI["mean_residual_m"])}
 ENERGY_REF_J = 6.0e-3
 PARAMS = ("k1", "k2", "k3", "accel_std", "bias_std")
 #: search bounds in the parameters themselves (log-uniform box)

@@ -28,14 +28,17 @@ from maglev_hil.config import (
     load_rig_plant,
 )
 from maglev_hil.control.prearm import PrearmError, check
+from maglev_hil.paper import PAPER_TABLE_II
 from maglev_hil.sim import RigFamily, RunSpec, simulate, simulate_batch, simulate_family
 from maglev_hil.study import MUST_SHOW_SENSOR, draw_family
 
 CTRL = CONFIG_DIR / "controllers"
 PLANT = CONFIG_DIR / "plant" / "paper.yaml"
 
-#: the issue's bounds: (|mean residual| mean, deviation mean, worst settling)
-BOUNDS = {"ft_ppi_tuned": (2.32e-6, 1.00e-5, 0.27), "ppi_tuned": (4.87e-6, 9.13e-6, 0.22)}
+#: the issue's bounds: (|mean residual| mean, deviation mean, worst settling), Table II's
+BOUNDS = {f"{name}_tuned": (t["mean_residual_m"], t["std_residual_m"], t["settling_time_s"])
+          for name, t in (("ft_ppi", PAPER_TABLE_II["ft_ppi_experiment"]),
+                          ("ppi", PAPER_TABLE_II["ppi"]))}
 
 RIG_YAML = """\
 model: {m_kg: 0.126, mu: 5.4, g0_mps2: 9.80665, a: 24000.0, b_m: 0.0577}

@@ -92,3 +92,26 @@ def test_figures_have_their_panels(reproduced):
     for name in ("fig04_ft_input.png", "fig06_ppi_input.png", "fig13_ft_new_gains_input.png",
                  "sampled_1ms_implicit.png"):
         assert height(name) >= int(3 * 2.6 * 110) - 2, name
+
+
+def test_table_ii_is_quoted_once_as_the_paper_prints_it():
+    """Table II's mean residuals are 2.32e-5 (FT) and 4.87e-5 m (P-PI); the tuner's
+    references, the study's bounds and the documents quote maglev_hil.paper, some once
+    quoted them ten times too small."""
+    from pathlib import Path
+
+    from maglev_hil.paper import PAPER_TABLE_II
+    from maglev_hil.tuning import TARGETS
+
+    ft, pi = PAPER_TABLE_II["ft_ppi_experiment"], PAPER_TABLE_II["ppi"]
+    assert (ft["mean_residual_m"], pi["mean_residual_m"]) == (2.32e-5, 4.87e-5)
+    assert repro.PAPER_TABLE_II is PAPER_TABLE_II
+    assert TARGETS["ft_ppi"] == (ft["settling_time_s"], 6.0e-6, ft["mean_residual_m"])
+    assert TARGETS["ppi"] == (pi["settling_time_s"], pi["std_residual_m"],
+                              pi["mean_residual_m"])
+    docs = Path(__file__).resolve().parent.parent / "docs"
+    study = (docs / "control-study.md").read_text()
+    assert "(target: 2.32e-5, 1.00e-5 (6e-6), 0.27)" in study
+    assert "(target: 4.87e-5, 9.13e-6, 0.22)" in study
+    assert "| mean_residual_m [m] | -2.46e-09 | 2.32e-05 | -6.31e-09 | 4.87e-05 |" in (
+        docs / "paper" / "results.md").read_text()
