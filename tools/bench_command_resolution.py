@@ -16,13 +16,15 @@ error as an unexplained acceleration. Per seed, side by side on this machine:
               link run should give if the wire costs nothing else
   exact       the same simulation with commands carried exactly (the virtual rig's)
 
-and the link's figure as a ratio of the in-process one. `--host-tree DIR` runs the rig
-process and the host from another checkout (e.g. the code before a change: `git worktree add
-/tmp/before REV`); the simulations always run from this one. The link's run is real time on
-a shared machine: its deadline misses and late frames are printed beside it.
+and the link's figure as a ratio of the in-process one. `--host-tree DIR[,DIR...]` runs the
+rig process and the host from other checkouts too (e.g. the code before a change: `git
+worktree add /tmp/before REV`), interleaved with this one's run by run, `--rounds` times;
+the simulations always run from this checkout. The link's run is real time on a shared
+machine: its deadline misses, skipped slots, late and lost frames and round trips are
+printed beside it, and the medians over the rounds after the runs.
 
-    python tools/bench_command_resolution.py [--seeds 0,1] [--controller ft_ppi_tuned]
-        [--host-tree DIR] [--json]
+    python tools/bench_command_resolution.py [--seeds 0,1] [--rounds 1]
+        [--controller ft_ppi_tuned] [--host-tree DIR[,DIR...]] [--json]
 """
 
 from __future__ import annotations
@@ -33,6 +35,7 @@ import json
 import os
 import platform
 import signal
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -91,12 +94,13 @@ def link_run(tree: Path, seed: int, controller: str) -> dict[str, Any]:
     out = json.loads(proc.stdout) if proc.stdout.strip().startswith("{") else {}
     m, t, link = out.get("metrics") or {}, out.get("timing") or {}, out.get("link") or {}
     error = next((ln for ln in proc.stderr.splitlines() if "error:" in ln), None)
+    rtt = link.get("rtt_us") or {}
     return {"status": proc.returncode, "error": error,
             "std_residual_m": m.get("std_residual_m"), "settling_s": m.get("settling_time_s"),
             "deadline_misses": t.get("deadline_misses"),
             "skipped_cycles": t.get("skipped_cycles"),
             "late_frames": link.get("late_frames"), "lost_frames": link.get("lost_frames"),
-            "rtt_p50_us": (link.get("rtt_us") or {}).get("p50")}
+            "rtt_p50_us": rtt.get("p50"), "rtt_p99_us": rtt.get("p99")}
 
 
 def wire_sensor_plant(tmp: Path) -> Path:
@@ -126,50 +130,79 @@ def _um(v: float | None) -> str:
 
 
 def table(res: dict[str, Any]) -> str:
-    out = [f"Residual std over 8-10 s [um]: {res['controller']}, host and rig {res['host_commit']}"
-           f" ({res['host_tree']}), simulations {res['sim_commit']}; {res['machine']}, "
-           f"{res['date']}", "",
-           "| seed | link (pty) | in process, 1 mV | link / in process | exact commands | "
-           "link run | deadline misses (skipped) | late / lost frames | rtt p50 [us] |",
-           "|---|---|---|---|---|---|---|---|---|"]
+    out = [f"Residual std over 8-10 s [um]: {res['controller']}, simulations "
+           f"{res['sim_commit']}; {res['machine']}, {res['date']}", "",
+           "| host and rig | seed | round | link (pty) | in process, 1 mV | link / in process | "
+           "exact commands | link run | deadline misses (skipped) | late / lost frames | "
+           "rtt p50 / p99 [us] |", "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in res["rows"]:
         lk = r["link"]
         ratio = (f"{lk['std_residual_m'] / r['sim_1mv_m']:.3f}"
                  if lk["std_residual_m"] is not None else "n/a")
         end = "completed" if lk["status"] == 0 else f"exit {lk['status']}: {lk['error']}"
-        out.append(f"| {r['seed']} | {_um(lk['std_residual_m'])} | {_um(r['sim_1mv_m'])} | "
-                   f"{ratio} | {_um(r['sim_exact_m'])} | {end} | {lk['deadline_misses']} "
-                   f"({lk['skipped_cycles']}) | {lk['late_frames']} / {lk['lost_frames']} | "
-                   f"{lk['rtt_p50_us']} |")
+        out.append(f"| {r['tree']} | {r['seed']} | {r['round']} | {_um(lk['std_residual_m'])} | "
+                   f"{_um(r['sim_1mv_m'])} | {ratio} | {_um(r['sim_exact_m'])} | {end} | "
+                   f"{lk['deadline_misses']} ({lk['skipped_cycles']}) | {lk['late_frames']} / "
+                   f"{lk['lost_frames']} | {lk['rtt_p50_us']} / {lk['rtt_p99_us']} |")
+    out += ["", "| host and rig | seed | link, median of rounds | in process, 1 mV | "
+            "link / in process |", "|---|---|---|---|---|"]
+    for m in res["medians"]:
+        ratio = "n/a" if m["link_m"] is None else f"{m['link_m'] / m['sim_1mv_m']:.3f}"
+        out.append(f"| {m['tree']} | {m['seed']} | {_um(m['link_m'])} | {_um(m['sim_1mv_m'])} | "
+                   f"{ratio} |")
     return "\n".join(out)
+
+
+def _trees(text: str) -> list[Path]:
+    return [Path(t) for t in text.split(",") if t]
 
 
 def main(argv: list[str] | None = None) -> int:
     p = OneLineParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--seeds", type=_seeds, default=[0, 1], help="noise seeds (0,1)")
+    p.add_argument("--rounds", type=int, default=1, help="link runs per seed and tree (1)")
     p.add_argument("--controller", default="ft_ppi_tuned",
                    help="a controller config, by name or path (ft_ppi_tuned)")
-    p.add_argument("--host-tree", type=Path, default=ROOT,
-                   help="the checkout the rig process and the host run from (this one)")
+    p.add_argument("--host-tree", type=_trees, default=[],
+                   help="other checkouts the rig process and the host also run from")
     p.add_argument("--json", action="store_true", help="one JSON object on stdout")
     args = p.parse_args(argv)
-    if not (args.host_tree / "maglev_hil" / "__main__.py").is_file():
-        p.error(f"--host-tree {args.host_tree}: not a maglev-hil checkout")
-    sys.path.insert(0, str(ROOT))
-    rows = []
+    trees = [*args.host_tree, ROOT]
+    for tree in trees:
+        if not (tree / "maglev_hil" / "__main__.py").is_file():
+            p.error(f"--host-tree {tree}: not a maglev-hil checkout")
+    if not 1 <= args.rounds <= 100:
+        p.error("--rounds: 1..100")
+    label = {t: f"{_commit(t)} ({t})" for t in trees}
+    load0 = os.getloadavg()[0]
+    rows: list[dict[str, Any]] = []
+    sims: dict[int, tuple[float, float]] = {}
     with tempfile.TemporaryDirectory() as tmp:
         rig_plant = wire_sensor_plant(Path(tmp))
         for seed in args.seeds:
-            sim_1mv = simulated(seed, args.controller, rig_plant, 1e-3)
-            sim_exact = simulated(seed, args.controller, rig_plant, 0.0)
-            rows.append({"seed": seed, "link": link_run(args.host_tree, seed, args.controller),
-                         "sim_1mv_m": sim_1mv, "sim_exact_m": sim_exact})
-    res = {"controller": args.controller, "host_tree": str(args.host_tree),
-           "host_commit": _commit(args.host_tree), "sim_commit": _commit(ROOT),
+            sims[seed] = (simulated(seed, args.controller, rig_plant, 1e-3),
+                          simulated(seed, args.controller, rig_plant, 0.0))
+        for rnd in range(1, args.rounds + 1):
+            for seed in args.seeds:
+                for tree in trees:  # interleaved: each tree meets the same weather
+                    rows.append({"tree": label[tree], "seed": seed, "round": rnd,
+                                 "link": link_run(tree, seed, args.controller),
+                                 "sim_1mv_m": sims[seed][0], "sim_exact_m": sims[seed][1]})
+    medians = []
+    for tree in trees:
+        for seed in args.seeds:
+            got = [r["link"]["std_residual_m"] for r in rows
+                   if r["tree"] == label[tree] and r["seed"] == seed
+                   and r["link"]["std_residual_m"] is not None]
+            medians.append({"tree": label[tree], "seed": seed,
+                            "link_m": statistics.median(got) if got else None,
+                            "sim_1mv_m": sims[seed][0]})
+    res = {"controller": args.controller, "sim_commit": _commit(ROOT),
            "machine": f"{platform.node()}, {platform.machine()}, {os.cpu_count()} CPUs, "
-                      f"load average {os.getloadavg()[0]:.1f}",
+                      f"load average {load0:.1f} at the start, {os.getloadavg()[0]:.1f} at "
+                      "the end",
            "date": datetime.datetime.now(datetime.UTC).strftime("%Y-%m-%d %H:%M UTC"),
-           "rows": rows}
+           "rows": rows, "medians": medians}
     print(json.dumps(res) if args.json else table(res))
     return 0
 
