@@ -15,6 +15,10 @@ error as an unexplained acceleration. Per seed, side by side on this machine:
               position in the wire's 2 um steps (the rig's sensor, `--rig-plant`): what the
               link run should give if the wire costs nothing else
   exact       the same simulation with commands carried exactly (the virtual rig's)
+  loop, told  the main job's loop in free-run on a virtual rig that rounds each command to
+              1 mV as the wire does, its estimator told the command as the wire carries it
+              (`Transport.applied_voltage`, as over the link) or the unrounded command (what
+              the loop told it before the fix): the rounding's cost without any timing
 
 and the link's figure as a ratio of the in-process one. `--host-tree DIR[,DIR...]` runs the
 rig process and the host from other checkouts too (e.g. the code before a change: `git
@@ -125,6 +129,54 @@ def simulated(seed: int, controller: str, rig_plant: Path, resolution_v: float) 
     return float(json.loads(proc.stdout)["metrics"]["std_residual_m"])
 
 
+def loop_told(seed: int, controller: str, rig_plant: Path, rounded: bool) -> float:
+    """The residual std of the loop in free-run on a virtual rig whose coil gets each
+    command rounded to the wire's 1 mV; the estimator told it rounded, or unrounded."""
+    import numpy as np
+
+    from maglev_hil.config import (
+        DEFAULT_PLANT,
+        load_controller,
+        load_plant,
+        load_rig_plant,
+        resolve_config,
+    )
+    from maglev_hil.control import build_controller, build_estimator
+    from maglev_hil.loop import ControlLoop
+    from maglev_hil.metrics import compute_metrics
+    from maglev_hil.safety import SafetyConfig, Supervisor
+    from maglev_hil.transport.base import DriveCommand
+    from maglev_hil.transport.codec import volts_on_wire
+    from maglev_hil.transport.virtual import VirtualTransport
+
+    class WireRig(VirtualTransport):
+        def _write(self, cmd: DriveCommand) -> None:
+            super()._write(cmd._replace(upper_v=volts_on_wire(cmd.upper_v)))
+
+        def _carried(self, upper_v: float) -> float:
+            return volts_on_wire(upper_v) if rounded else upper_v
+
+    pc = load_plant(DEFAULT_PLANT)
+    cc = load_controller(resolve_config(controller, "controllers"))
+    n = round(DURATION_S / 1e-3)
+    tr = WireRig(pc, seed=seed, free_run=True, rig_plant=load_rig_plant(rig_plant))
+    tr.open()
+    tr.arm()
+    rows: list[tuple[float, float]] = []
+
+    def push(*row: Any) -> bool:
+        rows.append((row[2], row[3]))  # rig time, measured position
+        return True
+
+    est = build_estimator(cc, pc, 1e-3)
+    loop = ControlLoop(tr, est, build_controller(cc, pc, 1e-3, estimator=est),
+                       Supervisor(SafetyConfig()), push, 1e-3, n + 1, free_run=True)
+    loop.run()
+    tr.close()
+    t, y = np.array(rows[:-1]).T
+    return float(compute_metrics(t, None, y).std_residual_m)
+
+
 def _um(v: float | None) -> str:
     return "n/a" if v is None else f"{v * 1e6:.2f}"
 
@@ -133,15 +185,17 @@ def table(res: dict[str, Any]) -> str:
     out = [f"Residual std over 8-10 s [um]: {res['controller']}, simulations "
            f"{res['sim_commit']}; {res['machine']}, {res['date']}", "",
            "| host and rig | seed | round | link (pty) | in process, 1 mV | link / in process | "
-           "exact commands | link run | deadline misses (skipped) | late / lost frames | "
-           "rtt p50 / p99 [us] |", "|---|---|---|---|---|---|---|---|---|---|---|"]
+           "exact commands | loop, told the wire's / the unrounded | link run | "
+           "deadline misses (skipped) | late / lost frames | rtt p50 / p99 [us] |",
+           "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in res["rows"]:
         lk = r["link"]
         ratio = (f"{lk['std_residual_m'] / r['sim_1mv_m']:.3f}"
                  if lk["std_residual_m"] is not None else "n/a")
         end = "completed" if lk["status"] == 0 else f"exit {lk['status']}: {lk['error']}"
         out.append(f"| {r['tree']} | {r['seed']} | {r['round']} | {_um(lk['std_residual_m'])} | "
-                   f"{_um(r['sim_1mv_m'])} | {ratio} | {_um(r['sim_exact_m'])} | {end} | "
+                   f"{_um(r['sim_1mv_m'])} | {ratio} | {_um(r['sim_exact_m'])} | "
+                   f"{_um(r['loop_rounded_m'])} / {_um(r['loop_unrounded_m'])} | {end} | "
                    f"{lk['deadline_misses']} ({lk['skipped_cycles']}) | {lk['late_frames']} / "
                    f"{lk['lost_frames']} | {lk['rtt_p50_us']} / {lk['rtt_p99_us']} |")
     out += ["", "| host and rig | seed | link, median of rounds | in process, 1 mV | "
@@ -176,18 +230,22 @@ def main(argv: list[str] | None = None) -> int:
     label = {t: f"{_commit(t)} ({t})" for t in trees}
     load0 = os.getloadavg()[0]
     rows: list[dict[str, Any]] = []
-    sims: dict[int, tuple[float, float]] = {}
+    sims: dict[int, tuple[float, float, float, float]] = {}
     with tempfile.TemporaryDirectory() as tmp:
         rig_plant = wire_sensor_plant(Path(tmp))
         for seed in args.seeds:
             sims[seed] = (simulated(seed, args.controller, rig_plant, 1e-3),
-                          simulated(seed, args.controller, rig_plant, 0.0))
+                          simulated(seed, args.controller, rig_plant, 0.0),
+                          loop_told(seed, args.controller, rig_plant, True),
+                          loop_told(seed, args.controller, rig_plant, False))
         for rnd in range(1, args.rounds + 1):
             for seed in args.seeds:
                 for tree in trees:  # interleaved: each tree meets the same weather
                     rows.append({"tree": label[tree], "seed": seed, "round": rnd,
                                  "link": link_run(tree, seed, args.controller),
-                                 "sim_1mv_m": sims[seed][0], "sim_exact_m": sims[seed][1]})
+                                 "sim_1mv_m": sims[seed][0], "sim_exact_m": sims[seed][1],
+                                 "loop_rounded_m": sims[seed][2],
+                                 "loop_unrounded_m": sims[seed][3]})
     medians = []
     for tree in trees:
         for seed in args.seeds:
