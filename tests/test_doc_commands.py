@@ -87,6 +87,7 @@ SHORT_RUN: dict[str, dict[str, str]] = {
     "tools/bench_first_command.py": {"--runs": "1", "--need": "0", "--busy": "0",
                                      "--writers": "0", "--duration": MAIN_DURATION_S,
                                      "--seeds": "1"},
+    "tools/bench_command_resolution.py": {"--duration": MAIN_DURATION_S, "--seeds": "0"},
     "tools/bench_link.py": {"--duration": MAIN_DURATION_S},
     "tools/bench_loop.py": {"--cycles": "200", "--rounds": "1"},
     "tools/bench_protocol.py": {"--number": "1000", "--repeat": "1"},

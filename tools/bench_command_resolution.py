@@ -47,11 +47,11 @@ from pathlib import Path
 from typing import Any
 
 import yaml
-from tool_args import OneLineParser
+from tool_args import OneLineParser, positive
 
 ROOT = Path(__file__).resolve().parent.parent
 PY = sys.executable
-DURATION_S = 10.0  # the paper's window, 8-10 s, needs 10 s
+DURATION_S = 10.0  # the paper's window, 8-10 s, needs 10 s (a shorter run has no residual)
 
 
 def _seeds(text: str) -> list[int]:
@@ -76,7 +76,7 @@ def _commit(tree: Path) -> str:
     return (r.stdout.strip() or "unknown") + ("+changes" if dirty.strip() else "")
 
 
-def link_run(tree: Path, seed: int, controller: str) -> dict[str, Any]:
+def link_run(tree: Path, seed: int, controller: str, duration: float) -> dict[str, Any]:
     """One run of the main job over a pty against the rig process (both from `tree`)."""
     env = _env(tree)
     rig = subprocess.Popen([PY, "-m", "maglev_hil", "rig", "--pty", "--seed", str(seed),
@@ -89,9 +89,9 @@ def link_run(tree: Path, seed: int, controller: str) -> dict[str, Any]:
             raise RuntimeError(f"the rig did not start: {rig.stderr.read()[-300:]}")
         proc = subprocess.run([PY, "-m", "maglev_hil", "--transport", "serial", "--port", path,
                                "--watchdog-ms", "250", "--safety", "shared-machine",
-                               "--controller", controller, "--duration", f"{DURATION_S:g}",
+                               "--controller", controller, "--duration", f"{duration:g}",
                                "--json"], capture_output=True, text=True, env=env,
-                              timeout=DURATION_S * 4 + 120)
+                              timeout=duration * 4 + 120)
     finally:
         rig.send_signal(signal.SIGTERM)
         rig.communicate(timeout=60)
@@ -120,16 +120,18 @@ def wire_sensor_plant(tmp: Path) -> Path:
     return path
 
 
-def simulated(seed: int, controller: str, rig_plant: Path, resolution_v: float) -> float:
+def simulated(seed: int, controller: str, rig_plant: Path, resolution_v: float,
+              duration: float) -> float | None:
     proc = subprocess.run([PY, "-m", "maglev_hil", "simulate", "--controller", controller,
                            "--rig-plant", str(rig_plant), "--seed", str(seed),
-                           "--duration", f"{DURATION_S:g}",
+                           "--duration", f"{duration:g}",
                            "--command-resolution", f"{resolution_v:g}", "--json"],
                           capture_output=True, text=True, env=_env(ROOT), check=True)
-    return float(json.loads(proc.stdout)["metrics"]["std_residual_m"])
+    return json.loads(proc.stdout)["metrics"]["std_residual_m"]
 
 
-def loop_told(seed: int, controller: str, rig_plant: Path, rounded: bool) -> float:
+def loop_told(seed: int, controller: str, rig_plant: Path, rounded: bool,
+              duration: float) -> float | None:
     """The residual std of the loop in free-run on a virtual rig whose coil gets each
     command rounded to the wire's 1 mV; the estimator told it rounded, or unrounded."""
     import numpy as np
@@ -158,7 +160,7 @@ def loop_told(seed: int, controller: str, rig_plant: Path, rounded: bool) -> flo
 
     pc = load_plant(DEFAULT_PLANT)
     cc = load_controller(resolve_config(controller, "controllers"))
-    n = round(DURATION_S / 1e-3)
+    n = round(duration / 1e-3)
     tr = WireRig(pc, seed=seed, free_run=True, rig_plant=load_rig_plant(rig_plant))
     tr.open()
     tr.arm()
@@ -174,11 +176,16 @@ def loop_told(seed: int, controller: str, rig_plant: Path, rounded: bool) -> flo
     loop.run()
     tr.close()
     t, y = np.array(rows[:-1]).T
-    return float(compute_metrics(t, None, y).std_residual_m)
+    std = float(compute_metrics(t, None, y).std_residual_m)
+    return std if std == std else None
 
 
 def _um(v: float | None) -> str:
     return "n/a" if v is None else f"{v * 1e6:.2f}"
+
+
+def _ratio(a: float | None, b: float | None) -> str:
+    return "n/a" if a is None or not b else f"{a / b:.3f}"
 
 
 def table(res: dict[str, Any]) -> str:
@@ -190,8 +197,7 @@ def table(res: dict[str, Any]) -> str:
            "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in res["rows"]:
         lk = r["link"]
-        ratio = (f"{lk['std_residual_m'] / r['sim_1mv_m']:.3f}"
-                 if lk["std_residual_m"] is not None else "n/a")
+        ratio = _ratio(lk["std_residual_m"], r["sim_1mv_m"])
         end = "completed" if lk["status"] == 0 else f"exit {lk['status']}: {lk['error']}"
         out.append(f"| {r['tree']} | {r['seed']} | {r['round']} | {_um(lk['std_residual_m'])} | "
                    f"{_um(r['sim_1mv_m'])} | {ratio} | {_um(r['sim_exact_m'])} | "
@@ -201,7 +207,7 @@ def table(res: dict[str, Any]) -> str:
     out += ["", "| host and rig | seed | link, median of rounds | in process, 1 mV | "
             "link / in process |", "|---|---|---|---|---|"]
     for m in res["medians"]:
-        ratio = "n/a" if m["link_m"] is None else f"{m['link_m'] / m['sim_1mv_m']:.3f}"
+        ratio = _ratio(m["link_m"], m["sim_1mv_m"])
         out.append(f"| {m['tree']} | {m['seed']} | {_um(m['link_m'])} | {_um(m['sim_1mv_m'])} | "
                    f"{ratio} |")
     return "\n".join(out)
@@ -215,12 +221,16 @@ def main(argv: list[str] | None = None) -> int:
     p = OneLineParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--seeds", type=_seeds, default=[0, 1], help="noise seeds (0,1)")
     p.add_argument("--rounds", type=int, default=1, help="link runs per seed and tree (1)")
+    p.add_argument("--duration", type=positive, default=DURATION_S,
+                   help="seconds per run (10: the residual is over 8-10 s; shorter runs "
+                        "have none)")
     p.add_argument("--controller", default="ft_ppi_tuned",
                    help="a controller config, by name or path (ft_ppi_tuned)")
     p.add_argument("--host-tree", type=_trees, default=[],
                    help="other checkouts the rig process and the host also run from")
     p.add_argument("--json", action="store_true", help="one JSON object on stdout")
     args = p.parse_args(argv)
+    sys.path.insert(0, str(ROOT))  # this checkout's package, whatever is installed
     trees = [*args.host_tree, ROOT]
     for tree in trees:
         if not (tree / "maglev_hil" / "__main__.py").is_file():
@@ -230,19 +240,20 @@ def main(argv: list[str] | None = None) -> int:
     label = {t: f"{_commit(t)} ({t})" for t in trees}
     load0 = os.getloadavg()[0]
     rows: list[dict[str, Any]] = []
-    sims: dict[int, tuple[float, float, float, float]] = {}
+    sims: dict[int, tuple[float | None, ...]] = {}
+    d = args.duration
     with tempfile.TemporaryDirectory() as tmp:
         rig_plant = wire_sensor_plant(Path(tmp))
         for seed in args.seeds:
-            sims[seed] = (simulated(seed, args.controller, rig_plant, 1e-3),
-                          simulated(seed, args.controller, rig_plant, 0.0),
-                          loop_told(seed, args.controller, rig_plant, True),
-                          loop_told(seed, args.controller, rig_plant, False))
+            sims[seed] = (simulated(seed, args.controller, rig_plant, 1e-3, d),
+                          simulated(seed, args.controller, rig_plant, 0.0, d),
+                          loop_told(seed, args.controller, rig_plant, True, d),
+                          loop_told(seed, args.controller, rig_plant, False, d))
         for rnd in range(1, args.rounds + 1):
             for seed in args.seeds:
                 for tree in trees:  # interleaved: each tree meets the same weather
                     rows.append({"tree": label[tree], "seed": seed, "round": rnd,
-                                 "link": link_run(tree, seed, args.controller),
+                                 "link": link_run(tree, seed, args.controller, d),
                                  "sim_1mv_m": sims[seed][0], "sim_exact_m": sims[seed][1],
                                  "loop_rounded_m": sims[seed][2],
                                  "loop_unrounded_m": sims[seed][3]})
