@@ -22,6 +22,7 @@ from maglev_hil.transport.codec import (
     SensorFrame,
     SerialFraming,
     position_from_wire,
+    volts_on_wire,
     volts_to_wire,
 )
 
@@ -77,6 +78,20 @@ def test_commands_carry_the_session_in_their_crc_serial_and_can():
         else:
             assert good.feed(*wire, 0) == cmd and other.feed(*wire, 0) is None
         assert sum(other.errors.values()) == 1
+
+
+@pytest.mark.parametrize("v", [0.0122, 0.01219, 0.0125, -0.0005, 1.2345, 9.9996, -10.0,
+                               0.012345678, 3.0004999])
+def test_the_voltage_the_host_says_the_coil_gets_is_what_the_rig_reads(v):
+    """`volts_on_wire` (what the loop tells its estimator) is the voltage the rig decodes
+    from the encoded CoilCommand, bit for bit, through both mappings."""
+    cmd = HostCodec(tag=5).coil_command(7, v, 0.0, True)
+    for framing in (SerialFraming, CanFraming(1)):
+        wire = framing.encode(cmd, 3)
+        dec = framing.decoder(session=3)
+        got = dec.feed(wire, 0)[0] if framing is SerialFraming else dec.feed(*wire, 0)
+        assert RigCodec.command_volts(got)[0] == volts_on_wire(v)
+    assert abs(volts_on_wire(v) - v) <= 0.5e-3 + 1e-15  # to the nearest mV (ties: even)
 
 
 def test_disabled_commands_carry_zero_volts():
