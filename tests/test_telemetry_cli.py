@@ -189,6 +189,30 @@ def test_simulate_records_and_reruns_from_the_file_alone(tmp_path: Path):
     assert other["metrics"] != out["metrics"]
 
 
+def test_a_rig_plant_simulation_rescores_and_reruns_with_the_rigs_energy_and_noise(
+        tmp_path: Path):
+    """--rig-plant: `metrics` scores the recording with the rig's own coil force (as the run
+    did), and `--from` gives the rig's sensor the rig file's noise again, not the model's."""
+    import yaml
+
+    from maglev_hil.config import CONFIG_DIR
+
+    d = yaml.safe_load((CONFIG_DIR / "rigs" / "mismatched.yaml").read_text())
+    d["sensor"]["noise_std_m"] = 2e-5  # not the model's 4.32e-6
+    rig = tmp_path / "rig.yaml"
+    rig.write_text(yaml.safe_dump(d))
+    a = tmp_path / "a.rrd"
+    p, out = run_json(["simulate", "--duration", "0.5", "--seed", "3", "--rig-plant", str(rig),
+                       "--record", str(a)])
+    assert p.returncode == 0, p.stderr
+    assert out["run"]["sensor_noise_std_m"] == 2e-5 and out["metrics"]["energy_j"] > 5e-3
+    m = run(["metrics", str(a), "--json"])
+    assert json.loads(m.stdout)["runs"][0]["metrics"] == out["metrics"]
+    p2, again = run_json(["simulate", "--from", str(a)])
+    assert p2.returncode == 0, p2.stderr
+    assert again["metrics"] == out["metrics"] and again["run"] == out["run"]
+
+
 def test_simulate_reruns_a_main_job_recording(free_run_60s):
     _, rrd, _ = free_run_60s
     p, out = run_json(["simulate", "--from", str(rrd), "--duration", "2"])
