@@ -364,7 +364,7 @@ def test_simulate_and_simulate_family_agree_on_a_rigs_energy(pc_and_ft):
     j = parse_json(simulate("--rig-plant", path, "--controller", cc.source, "--seed", "0",
                             "--json").stdout)
     e_cli, e_fam = j["metrics"]["energy_j"], float(r.energy_j[0])
-    assert 5e-3 < e_fam < 2e-2
+    assert 1e-3 < e_fam < 0.1  # (1.0e-2 J with the old default, 3.7e-2 J with the re-tuned one)
     # the same run and coil law; settling is taken on the true position here, on the measured
     # one there, so the sums may end a sample or two apart (here one: 0.5 %)
     assert e_cli == pytest.approx(e_fam, rel=1e-2)
