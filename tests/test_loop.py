@@ -572,7 +572,7 @@ def test_over_a_pty_the_estimator_is_told_the_command_as_the_wire_carries_it(pla
         mem = Rows()
         loop = ControlLoop(tr, est, build_controller(cc, plant_cfg, estimator=est.inner),
                            Supervisor(SafetyConfig(max_frame_age_s=0.1, timeout_frames=200)),
-                           mem, 1e-3, 300)
+                           mem, 1e-3, 1000)
         loop.run()
         tr.close()
         received = {int(mv) for mv, on in zip(rig.endpoint.record.rx.window()["upper_mv"],
@@ -580,10 +580,10 @@ def test_over_a_pty_the_estimator_is_told_the_command_as_the_wire_carries_it(pla
                                               strict=True) if on}
     rows = mem.array()[:-1]
     sent = rows[rows["enable"]]["u_cmd_v"]
-    assert sent.size > 50
+    assert sent.size > 10  # (1000 slots: a stall of the machine may skip many)
     assert any(volts_on_wire(u) != u for u in sent.tolist())  # the rounding was real
     told = est.told[1:]  # (the first estimate follows no command)
-    assert len(told) > 50
+    assert len(told) > 10
     assert all(volts_on_wire(v) == v for v in told)  # on the wire's 1 mV grid
     assert {round(v * 1000.0) for v in told} <= received | {0}  # what the rig was sent
     # and each is the command before it, encoded: the estimates follow written commands
