@@ -63,6 +63,15 @@ def _armed_run_s(hlog: Path) -> float:
     return float(h["t_s"][used[-1]] - h["t_s"][used[0]]) if used.size else 0.0
 
 
+def _ran_to_the_end(out: dict, hlog: Path, slots: int) -> None:
+    """Every slot of the run accounted for, and frames used to its last cycles (rig time is
+    no measure of that: the emulated rig pauses while its process stalls)."""
+    assert out["run"]["slots"] == slots
+    assert out["timing"]["cycles"] + out["timing"]["skipped_cycles"] == slots
+    used = np.flatnonzero(load_log(hlog)["flags"] & records.FLAG_FRAME)
+    assert used.size and used[-1] >= 0.95 * out["timing"]["cycles"]
+
+
 def _clean_link(out: dict, rig: dict) -> None:
     link = out["link"]
     assert link["bad_frames"] == {}, link
@@ -95,7 +104,7 @@ def test_host_and_rig_over_a_pty_at_1_khz_for_10_s(tmp_path, firmware, resting_r
     _clean_link(out, rig)
     assert rig["rig"]["watchdog_trips"] == 0 and rig["rig"]["state"] == "idle"
     assert out["rig"]["watchdog_ms"] == WATCHDOG_MS and out["rig"]["watchdog"] == "enforce"
-    assert _armed_run_s(hlog) > 9.0  # (rig time: the run's 10 s, less the phase lock)
+    _ran_to_the_end(out, hlog, 10_000)
 
 
 def test_host_and_rig_over_slcan_across_processes(tmp_path, resting_rig_plant):
@@ -106,7 +115,7 @@ def test_host_and_rig_over_slcan_across_processes(tmp_path, resting_rig_plant):
     assert proc.returncode == 0, proc.stderr
     _clean_link(out, rig)
     assert out["run"]["transport"] == "can" and out["rig"]["protocol"] == "2.0"
-    assert _armed_run_s(hlog) > 9.0
+    _ran_to_the_end(out, hlog, 10_000)
 
 
 def _aligned(hlog: Path, rlog: Path) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
