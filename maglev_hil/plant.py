@@ -130,7 +130,8 @@ def advance(x1, x2, u, dt: float, p: PlantParams, substeps: int = DEFAULT_SUBSTE
 
 
 def advance_rig(x1, x2, ue, u, dt: float, *, inv_ma, gap0, sign, mu, g0, accel, tau,
-                substeps: int = DEFAULT_SUBSTEPS):
+                substeps: int = DEFAULT_SUBSTEPS, t=0.0, ramp=None, ramp_t0=0.0, sine=None,
+                sine_w=0.0):
     """Advance a rig that is not the model by dt under a held command u: returns (x1, x2, ue).
 
     The rig's plant is (10) with its own parameters (inv_ma = 1/(m*a), gap0 = b - xi*, sign
@@ -139,6 +140,10 @@ def advance_rig(x1, x2, ue, u, dt: float, *, inv_ma, gap0, sign, mu, g0, accel, 
     ue follows the commanded voltage u as tau*ue' = u - ue, exactly (ue(t) = u + (ue0 - u)
     e^(-t/tau) inside each RK4 stage); tau = 0 is no lag (ue = u). Every argument may be a
     float or a numpy array of per-run values (the batch simulator runs a family of rigs).
+
+    Time-varying forces (None: none, and the arithmetic exactly as without them): a ramp, an
+    extra acceleration ramp * max(t' - ramp_t0, 0) (m/s^3), and a sine, sine * sin(sine_w t')
+    (m/s^2, rad/s), with t' the time at each RK4 stage, the interval starting at `t`.
     """
     h = dt / substeps
     hh = 0.5 * h
@@ -148,6 +153,9 @@ def advance_rig(x1, x2, ue, u, dt: float, *, inv_ma, gap0, sign, mu, g0, accel, 
     e_full = e_half * e_half
     ue = u + (ue - u) * lag
     g = g0 - accel
+    if ramp is not None or sine is not None:
+        return _advance_rig_varying(x1, x2, ue, u, h, substeps, inv_ma, gap0, sign, mu, g,
+                                    e_half, e_full, t, ramp, ramp_t0, sine, sine_w)
     for _ in range(substeps):
         du = ue - u
         c1 = (u + du) * inv_ma
@@ -168,6 +176,54 @@ def advance_rig(x1, x2, ue, u, dt: float, *, inv_ma, gap0, sign, mu, g0, accel, 
         d = gap0 + sign * x1d
         d2 = d * d
         k4v = c4 / (d2 * d2) - g - mu * x2d
+        s = h / 6.0
+        x1, x2 = (x1 + s * ((x2 + x2d) + 2.0 * (x2b + x2c)),
+                  x2 + s * ((k1v + k4v) + 2.0 * (k2v + k3v)))
+        ue = u + du * e_full
+    return x1, x2, ue
+
+
+def _extra(tt, ramp, ramp_t0, sine, sine_w):
+    """The time-varying extra acceleration at time tt (floats or arrays)."""
+    import numpy as np  # only here: the rest of the module is arithmetic on floats or arrays
+
+    out = 0.0
+    if ramp is not None:
+        dt = tt - ramp_t0
+        out = out + ramp * (dt * (dt > 0.0))
+    if sine is not None:
+        out = out + sine * np.sin(sine_w * tt)
+    return out
+
+
+def _advance_rig_varying(x1, x2, ue, u, h, substeps, inv_ma, gap0, sign, mu, g, e_half,
+                         e_full, t, ramp, ramp_t0, sine, sine_w):
+    """`advance_rig`'s RK4 loop with g - extra(t') at each stage's time."""
+    hh = 0.5 * h
+    for i in range(substeps):
+        t0 = t + i * h
+        ga = g - _extra(t0, ramp, ramp_t0, sine, sine_w)
+        gb = g - _extra(t0 + hh, ramp, ramp_t0, sine, sine_w)
+        gc = g - _extra(t0 + h, ramp, ramp_t0, sine, sine_w)
+        du = ue - u
+        c1 = (u + du) * inv_ma
+        c2 = (u + du * e_half) * inv_ma
+        c4 = (u + du * e_full) * inv_ma
+        d = gap0 + sign * x1
+        d2 = d * d
+        k1v = c1 / (d2 * d2) - ga - mu * x2
+        x1b, x2b = x1 + hh * x2, x2 + hh * k1v
+        d = gap0 + sign * x1b
+        d2 = d * d
+        k2v = c2 / (d2 * d2) - gb - mu * x2b
+        x1c, x2c = x1 + hh * x2b, x2 + hh * k2v
+        d = gap0 + sign * x1c
+        d2 = d * d
+        k3v = c2 / (d2 * d2) - gb - mu * x2c
+        x1d, x2d = x1 + h * x2c, x2 + h * k3v
+        d = gap0 + sign * x1d
+        d2 = d * d
+        k4v = c4 / (d2 * d2) - gc - mu * x2d
         s = h / 6.0
         x1, x2 = (x1 + s * ((x2 + x2d) + 2.0 * (x2b + x2c)),
                   x2 + s * ((k1v + k4v) + 2.0 * (k2v + k3v)))

@@ -283,9 +283,21 @@ class RigFamily:
     force_rel: np.ndarray | float = 0.0
     coil_tau_s: np.ndarray | float = 0.0
     sign_rel: np.ndarray | float = 1.0
+    #: a ramp force along +x1 growing by ramp_rel_per_s * m_model * g0 per second from
+    #: ramp_start_s on (zero before it)
+    ramp_rel_per_s: np.ndarray | float = 0.0
+    ramp_start_s: np.ndarray | float = 0.0
+    #: a sinusoidal force along +x1, sine_rel * m_model * g0 * sin(2 pi sine_hz t)
+    sine_rel: np.ndarray | float = 0.0
+    sine_hz: np.ndarray | float = 0.0
+    #: the rig's own driver limits [V], applied to the command before the coil (the
+    #: controller does not know them; +-inf: none)
+    rig_u_min: np.ndarray | float = -np.inf
+    rig_u_max: np.ndarray | float = np.inf
 
     FIELDS = ("m_scale", "a_scale", "mu_scale", "gap_scale", "force_rel", "coil_tau_s",
-              "sign_rel")
+              "sign_rel", "ramp_rel_per_s", "ramp_start_s", "sine_rel", "sine_hz",
+              "rig_u_min", "rig_u_max")
 
     def columns(self, n: int) -> RigFamily:
         """Every field broadcast to an array of n values."""
@@ -298,13 +310,32 @@ class RigFamily:
     def constants(self, p) -> dict:  # noqa: ANN001 - plant.PlantParams
         """`plant.advance_rig`'s keyword arguments for these rigs on model p."""
         m = p.m_kg * np.asarray(self.m_scale, float)
-        return {"inv_ma": 1.0 / (m * p.a * np.asarray(self.a_scale, float)),
-                "gap0": p.gap0_m * np.asarray(self.gap_scale, float),
-                "sign": (1.0 if p.gap_sign == "paper" else -1.0)
-                * np.asarray(self.sign_rel, float),
-                "mu": p.mu * np.asarray(self.mu_scale, float), "g0": p.g0_mps2,
-                "accel": np.asarray(self.force_rel, float) * p.m_kg * p.g0_mps2 / m,
-                "tau": np.asarray(self.coil_tau_s, float)}
+        k = {"inv_ma": 1.0 / (m * p.a * np.asarray(self.a_scale, float)),
+             "gap0": p.gap0_m * np.asarray(self.gap_scale, float),
+             "sign": (1.0 if p.gap_sign == "paper" else -1.0)
+             * np.asarray(self.sign_rel, float),
+             "mu": p.mu * np.asarray(self.mu_scale, float), "g0": p.g0_mps2,
+             "accel": np.asarray(self.force_rel, float) * p.m_kg * p.g0_mps2 / m,
+             "tau": np.asarray(self.coil_tau_s, float)}
+        # the time-varying forces only where some rig has one: without, advance_rig's
+        # arithmetic is exactly what it was before they existed
+        ramp = np.asarray(self.ramp_rel_per_s, float)
+        if np.any(ramp != 0.0):
+            k["ramp"] = ramp * p.m_kg * p.g0_mps2 / m
+            k["ramp_t0"] = np.asarray(self.ramp_start_s, float)
+        sine = np.asarray(self.sine_rel, float)
+        if np.any(sine != 0.0):
+            k["sine"] = sine * p.m_kg * p.g0_mps2 / m
+            k["sine_w"] = 2.0 * np.pi * np.asarray(self.sine_hz, float)
+        return k
+
+    def clamp(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """The rig's driver limits (lo, hi) per rig, or None where no rig has one."""
+        lo = np.asarray(self.rig_u_min, float)
+        hi = np.asarray(self.rig_u_max, float)
+        if np.all(np.isinf(lo)) and np.all(np.isinf(hi)):
+            return None
+        return lo, hi
 
     def input_gain_ratio(self, p) -> np.ndarray:  # noqa: ANN001
         """l_rig / l_model at the set point, per rig."""
@@ -352,6 +383,7 @@ def simulate_family(
     window: tuple[float, float] = (8.0, 10.0),
     keep: int = 0,
     noise: bool = True,
+    tell_applied: bool = False,
 ) -> FamilyResult:
     """N closed-loop runs vectorised with numpy, column i on rig i of `rigs` with noise seed
     seeds[i]: the controller and estimator of `cc` on the model `pc`, the disc on a rig that
@@ -397,6 +429,8 @@ def simulate_family(
     feed = _feeds_bias(cc, est) and spec.feedback != "true"
     true_fb = spec.feedback == "true"
     rk = rigs.constants(p)
+    varying = "ramp" in rk or "sine" in rk
+    clamp = rigs.clamp()
     n = _steps(spec)
     sigma = spec.noise_std_m
     noise_m = sigma * noise_matrix(seeds, n) if noise else np.zeros((n, m))
@@ -463,11 +497,17 @@ def simulate_family(
         # the coil force (9) on the rig over this period: 1/(a d^4) times the effective input
         d = rk["gap0"] + rk["sign"] * x1
         d *= d
-        f_prev = np.where(lag, ue, u) * force_k / (d * d)
+        ua = u if clamp is None else np.minimum(np.maximum(u, clamp[0]), clamp[1])
+        f_prev = np.where(lag, ue, ua) * force_k / (d * d)
         x1_prev = x1
         if keep:
             series["x1"][k], series["y"][k], series["u"][k] = x1[:keep], y[:keep], u[:keep]
-        x1, x2, ue = advance_rig(x1, x2, ue, u, period, substeps=sub, **rk)
+        if varying:
+            x1, x2, ue = advance_rig(x1, x2, ue, ua, period, substeps=sub, t=t, **rk)
+        else:
+            x1, x2, ue = advance_rig(x1, x2, ue, ua, period, substeps=sub, **rk)
+        if tell_applied:
+            u = ua
     settled = last_out < n - 1
     settle_t = np.where(settled, (last_out + 1) * period, np.nan)
     e = np.where(settled, np.where(last_out >= 0, e_settle, 0.0), np.nan)
