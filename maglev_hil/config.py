@@ -459,6 +459,9 @@ CONTROLLER_SCHEMA: Schema = {
     "period_s": (float, positive, 1e-3),
     "discretization": (str, one_of("explicit", "implicit"), "implicit"),
     "bumpless": (bool, None, False),
+    # "applied": the integrator integrates the law at the applied input, its term held within
+    # a clamp; "conditional": frozen while saturated (before issue 15); control/ppi.py
+    "anti_windup": (str, one_of("applied", "conditional"), "applied"),
     "output": {"u_min": ((float, type(None)), None, None),
                "u_max": ((float, type(None)), None, None)},
     "estimator": {
@@ -469,6 +472,12 @@ CONTROLLER_SCHEMA: Schema = {
         # the estimated acceleration bias is fed into the controller's one-period prediction
         # (zero steady-state error under model mismatch; docs/control-study.md)
         "feed_bias": (bool, None, False),
+        # the Kalman filter's bias model: "constant" (a random walk, the default) or "ramp"
+        # (an integrated random walk: a bias-rate state with process noise bias_rate_std,
+        # m/s^3 per sample; removes the offset of a force that grows at a constant rate;
+        # docs/control-study.md, "Disturbances that are not constant")
+        "bias_model": (str, one_of("constant", "ramp"), "constant"),
+        "bias_rate_std": (float, positive, 1e-4),
     },
     # the rig family the config is meant to hold on (relative to the --plant model): the
     # pre-arm check simulates its edges too; every key optional
@@ -505,6 +514,8 @@ class EstimatorConfig:
     accel_std: float = 0.05
     bias_std: float = 0.01
     feed_bias: bool = False
+    bias_model: str = "constant"
+    bias_rate_std: float = 1e-4
 
 
 @dataclass(frozen=True)
@@ -514,6 +525,7 @@ class ControllerConfig:
     period_s: float = 1e-3
     discretization: str = "implicit"
     bumpless: bool = False
+    anti_windup: str = "applied"
     u_min: float | None = None
     u_max: float | None = None
     estimator: EstimatorConfig = field(default_factory=EstimatorConfig)
@@ -535,6 +547,9 @@ def load_controller(path: str | Path) -> ControllerConfig:
         alpha = 1.0
     elif alpha is None:
         raise ConfigError(f"{where}: alpha: missing required key for law: ft_ppi")
+    if d["estimator"]["bias_model"] != "constant" and d["estimator"]["kind"] != "kalman":
+        raise ConfigError(f"{where}: estimator.bias_model: needs estimator.kind: kalman, got "
+                          f"kind {d['estimator']['kind']!r}")
     out = d["output"]
     if out["u_min"] is not None and out["u_max"] is not None and out["u_min"] >= out["u_max"]:
         raise ConfigError(f"{where}: output.u_max: must be > output.u_min")
@@ -544,10 +559,12 @@ def load_controller(path: str | Path) -> ControllerConfig:
         period_s=d["period_s"],
         discretization=d["discretization"],
         bumpless=d["bumpless"],
+        anti_windup=d["anti_windup"],
         u_min=out["u_min"],
         u_max=out["u_max"],
         estimator=EstimatorConfig(**{k: d["estimator"][k] for k in
-                                     ("kind", "tau_s", "accel_std", "bias_std", "feed_bias")}),
+                                     ("kind", "tau_s", "accel_std", "bias_std", "feed_bias",
+                                      "bias_model", "bias_rate_std")}),
         source=where,
         uncertainty={k: v for k, v in d["uncertainty"].items() if v is not None},
         tuning={k: v for k, v in d["tuning"].items() if v is not None},

@@ -131,7 +131,7 @@ def advance(x1, x2, u, dt: float, p: PlantParams, substeps: int = DEFAULT_SUBSTE
 
 def advance_rig(x1, x2, ue, u, dt: float, *, inv_ma, gap0, sign, mu, g0, accel, tau,
                 substeps: int = DEFAULT_SUBSTEPS, t=0.0, ramp=None, ramp_t0=0.0, sine=None,
-                sine_w=0.0):
+                sine_w=0.0, pulse=None, pulse_t0=0.0, pulse_t1=0.0):
     """Advance a rig that is not the model by dt under a held command u: returns (x1, x2, ue).
 
     The rig's plant is (10) with its own parameters (inv_ma = 1/(m*a), gap0 = b - xi*, sign
@@ -143,7 +143,8 @@ def advance_rig(x1, x2, ue, u, dt: float, *, inv_ma, gap0, sign, mu, g0, accel, 
 
     Time-varying forces (None: none, and the arithmetic exactly as without them): a ramp, an
     extra acceleration ramp * max(t' - ramp_t0, 0) (m/s^3), and a sine, sine * sin(sine_w t')
-    (m/s^2, rad/s), with t' the time at each RK4 stage, the interval starting at `t`.
+    (m/s^2, rad/s), and a pulse, `pulse` (m/s^2) for pulse_t0 <= t' < pulse_t1, with t' the
+    time at each RK4 stage, the interval starting at `t`.
     """
     h = dt / substeps
     hh = 0.5 * h
@@ -153,9 +154,10 @@ def advance_rig(x1, x2, ue, u, dt: float, *, inv_ma, gap0, sign, mu, g0, accel, 
     e_full = e_half * e_half
     ue = u + (ue - u) * lag
     g = g0 - accel
-    if ramp is not None or sine is not None:
+    if ramp is not None or sine is not None or pulse is not None:
+        forces = (ramp, ramp_t0, sine, sine_w, pulse, pulse_t0, pulse_t1)
         return _advance_rig_varying(x1, x2, ue, u, h, substeps, inv_ma, gap0, sign, mu, g,
-                                    e_half, e_full, t, ramp, ramp_t0, sine, sine_w)
+                                    e_half, e_full, t, forces)
     for _ in range(substeps):
         du = ue - u
         c1 = (u + du) * inv_ma
@@ -183,7 +185,7 @@ def advance_rig(x1, x2, ue, u, dt: float, *, inv_ma, gap0, sign, mu, g0, accel, 
     return x1, x2, ue
 
 
-def _extra(tt, ramp, ramp_t0, sine, sine_w):
+def _extra(tt, ramp, ramp_t0, sine, sine_w, pulse, pulse_t0, pulse_t1):
     """The time-varying extra acceleration at time tt (floats or arrays)."""
     import numpy as np  # only here: the rest of the module is arithmetic on floats or arrays
 
@@ -193,18 +195,20 @@ def _extra(tt, ramp, ramp_t0, sine, sine_w):
         out = out + ramp * (dt * (dt > 0.0))
     if sine is not None:
         out = out + sine * np.sin(sine_w * tt)
+    if pulse is not None:
+        out = out + pulse * ((tt >= pulse_t0) & (tt < pulse_t1))
     return out
 
 
 def _advance_rig_varying(x1, x2, ue, u, h, substeps, inv_ma, gap0, sign, mu, g, e_half,
-                         e_full, t, ramp, ramp_t0, sine, sine_w):
+                         e_full, t, forces):
     """`advance_rig`'s RK4 loop with g - extra(t') at each stage's time."""
     hh = 0.5 * h
     for i in range(substeps):
         t0 = t + i * h
-        ga = g - _extra(t0, ramp, ramp_t0, sine, sine_w)
-        gb = g - _extra(t0 + hh, ramp, ramp_t0, sine, sine_w)
-        gc = g - _extra(t0 + h, ramp, ramp_t0, sine, sine_w)
+        ga = g - _extra(t0, *forces)
+        gb = g - _extra(t0 + hh, *forces)
+        gc = g - _extra(t0 + h, *forces)
         du = ue - u
         c1 = (u + du) * inv_ma
         c2 = (u + du * e_half) * inv_ma

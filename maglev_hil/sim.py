@@ -290,6 +290,10 @@ class RigFamily:
     #: a sinusoidal force along +x1, sine_rel * m_model * g0 * sin(2 pi sine_hz t)
     sine_rel: np.ndarray | float = 0.0
     sine_hz: np.ndarray | float = 0.0
+    #: a force pulse along +x1, pulse_rel * m_model * g0 for pulse_start_s <= t < pulse_end_s
+    pulse_rel: np.ndarray | float = 0.0
+    pulse_start_s: np.ndarray | float = 0.0
+    pulse_end_s: np.ndarray | float = 0.0
     #: the rig's own driver limits [V], applied to the command before the coil (the
     #: controller does not know them; +-inf: none)
     rig_u_min: np.ndarray | float = -np.inf
@@ -297,7 +301,7 @@ class RigFamily:
 
     FIELDS = ("m_scale", "a_scale", "mu_scale", "gap_scale", "force_rel", "coil_tau_s",
               "sign_rel", "ramp_rel_per_s", "ramp_start_s", "sine_rel", "sine_hz",
-              "rig_u_min", "rig_u_max")
+              "pulse_rel", "pulse_start_s", "pulse_end_s", "rig_u_min", "rig_u_max")
 
     def columns(self, n: int) -> RigFamily:
         """Every field broadcast to an array of n values."""
@@ -327,6 +331,11 @@ class RigFamily:
         if np.any(sine != 0.0):
             k["sine"] = sine * p.m_kg * p.g0_mps2 / m
             k["sine_w"] = 2.0 * np.pi * np.asarray(self.sine_hz, float)
+        pulse = np.asarray(self.pulse_rel, float)
+        if np.any(pulse != 0.0):
+            k["pulse"] = pulse * p.m_kg * p.g0_mps2 / m
+            k["pulse_t0"] = np.asarray(self.pulse_start_s, float)
+            k["pulse_t1"] = np.asarray(self.pulse_end_s, float)
         return k
 
     def clamp(self) -> tuple[np.ndarray, np.ndarray] | None:
@@ -416,20 +425,23 @@ def simulate_family(
         cache: dict[tuple[float, float], tuple[float, float, float]] = {}
         for pair in zip(a_std.tolist(), b_std.tolist(), strict=True):
             if pair not in cache:
-                cache[pair] = KalmanEstimator(period, p, spec.noise_std_m, pair[0], pair[1]).gain
+                cache[pair] = KalmanEstimator(
+                    period, p, spec.noise_std_m, pair[0], pair[1],
+                    bias_rate_std=est.bias_rate_std).gain
         ks = np.array([cache[pair] for pair in zip(a_std.tolist(), b_std.tolist(),
                                                    strict=True)])
-        est.gain = (ks[:, 0], ks[:, 1], ks[:, 2])
+        est.gain = tuple(ks[:, j] for j in range(ks.shape[1]))
     if gains is None:
         ctrl0 = build_controller(cc, pc, period, spec.discretization)
     else:
         ctrl0 = PPIController(gains, period, p, spec.discretization,  # type: ignore[arg-type]
-                              u_min=cc.u_min, u_max=cc.u_max, bumpless=cc.bumpless)
+                              u_min=cc.u_min, u_max=cc.u_max, bumpless=cc.bumpless,
+                              anti_windup=cc.anti_windup)  # type: ignore[arg-type]
     ctrl = BatchPPI(ctrl0, m)
     feed = _feeds_bias(cc, est) and spec.feedback != "true"
     true_fb = spec.feedback == "true"
     rk = rigs.constants(p)
-    varying = "ramp" in rk or "sine" in rk
+    varying = "ramp" in rk or "sine" in rk or "pulse" in rk
     clamp = rigs.clamp()
     n = _steps(spec)
     sigma = spec.noise_std_m
@@ -480,7 +492,8 @@ def simulate_family(
             xh, vh = est.step(y, u)
         if true_fb:
             xh, vh = x1, x2
-        u = ctrl.update(xh, vh, est.d if feed and isinstance(est, KalmanEstimator) else None)
+        u = ctrl.update(xh, vh, est.d if feed and isinstance(est, KalmanEstimator) else None,
+                        u if tell_applied and k else None)
         # metrics, on the fly
         if k:
             energy += f_prev * (x1 - x1_prev)

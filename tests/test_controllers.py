@@ -188,7 +188,7 @@ def test_implicit_law_holds_at_the_predicted_next_state():
 def test_saturation_and_anti_windup(disc):
     # the first input at -5 mm is ~6 V (explicit) or ~0.13 V (implicit, the law at the
     # predicted next state): a bound of 0.05 V saturates both
-    c = PPIController(FT13, 1e-3, P, disc, u_min=-0.05, u_max=0.05)
+    c = PPIController(FT13, 1e-3, P, disc, u_min=-0.05, u_max=0.05, anti_windup="conditional")
     x1, x2 = -5e-3, 0.0
     zs, us = [], []
     for _ in range(5):
@@ -198,6 +198,16 @@ def test_saturation_and_anti_windup(disc):
     assert all(u == 0.05 for u in us) and c.saturated
     # integrating z' = [u0]^(1/3) < 0 would raise u further: z must not move
     assert all(z == zs[0] for z in zs)
+    # anti_windup "applied" (the default): z integrates at the applied input until the clamp
+    # has lasted `sustained` samples, then the integral term alone is held at the bound
+    a = PPIController(FT13, 1e-3, P, disc, u_min=-0.05, u_max=0.05)
+    assert a.anti_windup == "applied" and a.sustained == 20
+    za = []
+    for _ in range(40):
+        assert a.update(x1, x2) == 0.05
+        za.append(a.z)
+    assert za[5] < za[0] < 0.0  # it integrates while the clamp is young
+    assert all(-FT13.k3 * z == pytest.approx(0.05, rel=1e-12) for z in za[19:])
     # unsaturated, the integrator moves
     free = PPIController(FT13, 1e-3, P, disc)
     free.update(x1, x2)

@@ -34,6 +34,7 @@ def build_controller(
         u_min=cc.u_min,
         u_max=cc.u_max,
         bumpless=cc.bumpless,
+        anti_windup=cc.anti_windup,  # type: ignore[arg-type]
     )
     if cc.estimator.feed_bias and estimator is not None and hasattr(estimator, "d"):
         ctrl.bias_source = estimator
@@ -52,5 +53,6 @@ def build_estimator(
     sigma = pc.sensor.noise_std_m if noise_std_m is None else noise_std_m
     opts = {"tau_s": e.tau_s} if e.kind == "dirty" else {
         "accel_std": e.accel_std, "bias_std": e.bias_std,
-        "delay_samples": pc.sensor.delay_samples}
+        "delay_samples": pc.sensor.delay_samples,
+        "bias_rate_std": e.bias_rate_std if e.bias_model == "ramp" else 0.0}
     return make_estimator(e.kind, period_s or cc.period_s, pc.params, sigma, **opts)

@@ -117,29 +117,54 @@ class KalmanEstimator:
         accel_std: float = 0.05,
         bias_std: float = 0.01,
         delay_samples: int = 0,
+        bias_rate_std: float = 0.0,
     ) -> None:
         if not period_s > 0.0:
             raise ValueError("period_s must be positive")
         if delay_samples not in (0, 1):
             raise ValueError(f"delay_samples must be 0 or 1, got {delay_samples}")
+        if not bias_rate_std >= 0.0:
+            raise ValueError(f"bias_rate_std must be >= 0, got {bias_rate_std}")
         self.delay = delay_samples
         self._u_old = 0.0  # with a delay: the input held over the period before the reading
         self.plant = plant
         self._pr = pr = Predictor.for_period(period_s, plant.mu)
         self._coef = (pr.phi, pr.psi, pr.decay, plant.g0_mps2)  # one load in the hot path
-        a = np.array([[1.0, pr.phi, pr.psi], [0.0, pr.decay, pr.phi], [0.0, 0.0, 1.0]])
-        g = np.array([pr.psi, pr.phi, 0.0])
-        q = np.outer(g, g) * accel_std**2 + np.diag([0.0, 0.0, bias_std**2])
+        #: the bias model: "constant" (d a random walk) or "ramp" (d an integrated random
+        #: walk: its rate rd is a state too, so a force that grows at a constant rate is
+        #: tracked without a lag; `bias_rate_std` > 0)
+        self.bias_model = "ramp" if bias_rate_std > 0.0 else "constant"
+        self.bias_rate_std = bias_rate_std
+        self._half_t = 0.5 * period_s
+        self._t = period_s
         r = max(sigma_m, 1e-9) ** 2
-        k = steady_state_gain(a, np.array([1.0, 0.0, 0.0]), q, r)
-        #: (k1, k2, k3): floats, or per-run arrays in a vectorised family (`sim.simulate_family`)
-        self.gain: tuple[Any, Any, Any] = (float(k[0]), float(k[1]), float(k[2]))
+        if self.bias_model == "constant":
+            a = np.array([[1.0, pr.phi, pr.psi], [0.0, pr.decay, pr.phi], [0.0, 0.0, 1.0]])
+            g = np.array([pr.psi, pr.phi, 0.0])
+            q = np.outer(g, g) * accel_std**2 + np.diag([0.0, 0.0, bias_std**2])
+            k = steady_state_gain(a, np.array([1.0, 0.0, 0.0]), q, r)
+            #: (k1, k2, k3) (and k4 for the ramp model): floats, or per-run arrays in a
+            #: vectorised family (`sim.simulate_family`)
+            self.gain: tuple[Any, ...] = (float(k[0]), float(k[1]), float(k[2]))
+        else:
+            # the bias over a period is held at its mid-period value d + rd*T/2
+            h = self._half_t
+            a = np.array([[1.0, pr.phi, pr.psi, pr.psi * h], [0.0, pr.decay, pr.phi, pr.phi * h],
+                          [0.0, 0.0, 1.0, period_s], [0.0, 0.0, 0.0, 1.0]])
+            g = np.array([pr.psi, pr.phi, 0.0, 0.0])
+            q = np.outer(g, g) * accel_std**2 + np.diag([0.0, 0.0, bias_std**2,
+                                                          bias_rate_std**2])
+            k = steady_state_gain(a, np.array([1.0, 0.0, 0.0, 0.0]), q, r)
+            self.gain = (float(k[0]), float(k[1]), float(k[2]), float(k[3]))
         self.x1 = math.nan
         self.x2 = 0.0
         self.d = 0.0
+        #: the bias rate (m/s^3): 0 and never updated with the constant model
+        self.rd = 0.0
 
     def reset(self, y_m: float) -> None:
         self.x1, self.x2, self.d = y_m, 0.0 * y_m, 0.0 * y_m
+        self.rd = 0.0 * y_m
         self._u_old = 0.0 * y_m
 
     def update(self, y_m: float, u_prev: float, steps: int = 1) -> tuple[float, float]:
@@ -154,6 +179,8 @@ class KalmanEstimator:
 
         `steps` periods since the previous sample: the prediction is repeated that many times
         (u_prev held throughout, l(x1) at each predicted position), then one correction."""
+        if self.bias_model == "ramp":
+            return self._step_ramp(y_m, u_prev, steps)
         phi, psi, decay, g0 = self._coef
         p = self.plant
         x1, x2 = self.x1, self.x2
@@ -178,12 +205,36 @@ class KalmanEstimator:
             return x1 + phi * x2 + psi * acc, decay * x2 + phi * acc
         return x1, x2
 
+    def _step_ramp(self, y_m, u_prev, steps: int = 1):
+        """`step` with the ramp bias model: the bias d + rd*T/2 held over each period, d
+        advanced by rd*T, one correction of all four states."""
+        phi, psi, decay, g0 = self._coef
+        p, h, t = self.plant, self._half_t, self._t
+        x1, x2, d, rd = self.x1, self.x2, self.d, self.rd
+        if self.delay:
+            u_first, self._u_old = self._u_old, u_prev
+        else:
+            u_first = u_prev
+        for i in range(steps):
+            acc = input_gain_at(x1, p) * (u_first if i == 0 else u_prev) - g0 + d + h * rd
+            x1, x2, d = x1 + phi * x2 + psi * acc, decay * x2 + phi * acc, d + t * rd
+        innov = y_m - x1
+        k1, k2, k3, k4 = self.gain
+        self.x1 = x1 = x1 + k1 * innov
+        self.x2 = x2 = x2 + k2 * innov
+        self.d = d = d + k3 * innov
+        self.rd = rd = rd + k4 * innov
+        if self.delay:
+            acc = input_gain_at(x1, p) * u_prev - g0 + d + h * rd
+            return x1 + phi * x2 + psi * acc, decay * x2 + phi * acc
+        return x1, x2
+
 
 def make_estimator(
     kind: str, period_s: float, plant: PlantParams, sigma_m: float, **options: float
 ) -> Estimator:
     """An estimator by name: "dirty" (options tau_s) or "kalman" (accel_std, bias_std,
-    delay_samples)."""
+    delay_samples, bias_rate_std: > 0 for the ramp bias model)."""
     if kind == "dirty":
         return DirtyDerivative(period_s, options.get("tau_s", 0.003))
     if kind == "kalman":

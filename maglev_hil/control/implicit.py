@@ -70,10 +70,12 @@ class Kind(NamedTuple):
     ulp: Callable[[Any], Any]  # of a non-negative value
     any: Callable[[Any], bool | np.bool_]  # whether any element is true
     where: Callable[[Any, Any, Any], Any]
+    maximum: Callable[[Any, Any], Any] = max
 
 
-FLOATS = Kind(math.copysign, min, _clip, math.ulp, bool, _where)
-ARRAYS = Kind(np.copysign, np.minimum, _clip_array, np.spacing, np.ndarray.any, np.where)
+FLOATS = Kind(math.copysign, min, _clip, math.ulp, bool, _where, max)
+ARRAYS = Kind(np.copysign, np.minimum, _clip_array, np.spacing, np.ndarray.any, np.where,
+              np.maximum)
 
 
 @dataclass(frozen=True)

@@ -16,8 +16,18 @@ Two discretizations:
   by `maglev_hil.control.implicit.ImplicitSolver`: the consistent implicit discretization,
   which keeps finite-time convergence under sampling.
 
-Output saturation to [u_min, u_max] with conditional-integration anti-windup: the integrator is
-frozen while the output is saturated and integrating would push it further into saturation.
+Output saturation to [u_min, u_max] with one of two anti-windups (`anti_windup`):
+
+* ``applied`` (the default): the integrator integrates the law at the input actually applied
+  (the clamped output, or the input the rig reports it applied: `PPIController.tell_applied`),
+  always; where that input was clamped, the integral term alone is held within it (from above:
+  -k3*z <= u_applied; from below: -k3*z >= u_applied). Under a clamp that noise touches now
+  and then, the integrator's equilibrium is still the set point (zero mean of the law at the
+  applied input); under a sustained one, z cannot wind past the clamp.
+* ``conditional``: conditional integration (the behaviour before issue 15): the integrator is
+  frozen while the output is saturated and integrating would push it further into saturation.
+  Frozen samples are left out of the integrator's mean, so a bound that noise touches leaves
+  an offset (docs/control-study.md, "Disturbances that are not constant").
 
 `PPIController` is the controller of the real-time loop, on plain floats; `BatchPPI` runs the
 same law over many independent runs at once on numpy arrays, for the offline simulator. Both
@@ -39,6 +49,11 @@ __all__ = ["BatchPPI", "Discretization", "GainArrays", "PPIController", "Predict
            "spow_array"]
 
 Discretization = Literal["explicit", "implicit"]
+AntiWindup = Literal["applied", "conditional"]
+
+#: anti_windup "applied": a clamp that lasts this long is sustained (the integral term is then
+#: held within it); shorter ones, what noise does at a bound near the hold input, are not
+SUSTAINED_S = 0.02
 
 
 def spow_array(s: np.ndarray, p: float) -> np.ndarray:
@@ -72,11 +87,18 @@ class PPIController:
         u_min: float | None = None,
         u_max: float | None = None,
         bumpless: bool = False,
+        anti_windup: AntiWindup = "applied",
     ) -> None:
         if not period_s > 0.0:
             raise ValueError(f"period_s must be positive, got {period_s}")
         if discretization not in ("explicit", "implicit"):
             raise ValueError(f"unknown discretization {discretization!r}")
+        if anti_windup not in ("applied", "conditional"):
+            raise ValueError(f"unknown anti_windup {anti_windup!r}")
+        self.anti_windup = anti_windup
+        self._conditional = anti_windup == "conditional"
+        #: anti_windup "applied": how many consecutive clamped samples make a clamp sustained
+        self.sustained = max(1, round(SUSTAINED_S / period_s))
         self.gains = gains
         self.period_s = period_s
         self.plant = plant
@@ -106,6 +128,19 @@ class PPIController:
         self.u = 0.0
         self.saturated = False
         self._started = False
+        #: the last sample's integration, for `tell_applied`: (x1, x2, z before, bias, run)
+        self._last: tuple | None = None
+        self._run = 0
+
+    def tell_applied(self, u_applied: float) -> None:
+        """The input the rig actually applied over the last period (its own driver clamp,
+        a slew limit): with anti_windup "applied", the last integration step is redone at
+        that input (back-calculation); no effect when it equals the output or is NaN."""
+        last = self._last
+        if last is None or self._conditional or u_applied != u_applied or u_applied == self.u:
+            return
+        x1, x2, z, bias, run = last
+        self.z, self._run = self.integrate(FLOATS, x1, x2, z, bias, u_applied, self.u, run)
 
     def update(self, x1: float, x2: float) -> float:
         """The input for this sample from the state (x1 [m], x2 [m/s]); updates the integrator."""
@@ -118,8 +153,15 @@ class PPIController:
             self._started = True
             self.z = self.initial_z(FLOATS, x1, x2, self.z, bias)
             self.u = self._hold
-        self.u, self.z, self.saturated, self.iterations = self.step(FLOATS, x1, x2, self.z,
-                                                                    self.u, bias)
+        self._last = (x1, x2, self.z, bias, self._run)
+        self.u, z, self.saturated, self.iterations = self.step(FLOATS, x1, x2, self.z, self.u,
+                                                               bias)
+        if self._conditional:
+            self.z = z
+        else:
+            u = self.u
+            self.z, self._run = self.guard(FLOATS, z, u, u >= self.u_max, u <= self.u_min,
+                                           self._run)
         return self.u
 
     def initial_z(self, kind: Kind, x1, x2, z, bias=None):
@@ -165,10 +207,51 @@ class PPIController:
             dz = t * copysign(abs(u0) ** e2, u0)
             u = kind.clip(raw, lo, hi)
         saturated = (u != raw) | (u == lo) | (u == hi)
-        # Conditional integration: freeze z where integrating pushes deeper into saturation
-        # (a growing z lowers u).
-        freeze = saturated & (((u >= hi) & (dz < 0.0)) | ((u <= lo) & (dz > 0.0)))
-        return u, kind.where(freeze, z, z + dz), saturated, steps
+        if self._conditional:
+            # Conditional integration: freeze z where integrating pushes deeper into
+            # saturation (a growing z lowers u).
+            freeze = saturated & (((u >= hi) & (dz < 0.0)) | ((u <= lo) & (dz > 0.0)))
+            return u, kind.where(freeze, z, z + dz), saturated, steps
+        return u, z + dz, saturated, steps
+
+    def guard(self, kind: Kind, zn, ua, above, below, run):
+        """Anti-windup "applied" after a sample: (z, run). `run` counts the consecutive
+        samples clamped from above (> 0) or below (< 0); once a clamp has lasted
+        `sustained` samples, the integral term -k3*z alone is held within the applied input
+        ua (a growing z lowers u). A clamp that noise touches for a few samples at a time is
+        left alone: the integrator must integrate those samples too, or its mean, and the
+        disc's, moves off the set point."""
+        run = kind.where(above, kind.maximum(run, 0) + 1,
+                         kind.where(below, kind.minimum(run, 0) - 1, 0 * run))
+        n = self.sustained
+        hold_a, hold_b = run >= n, run <= -n
+        if not kind.any(hold_a | hold_b):
+            return zn, run
+        lim = -ua / self._law[5]
+        return kind.where(hold_a, kind.maximum(zn, lim),
+                          kind.where(hold_b, kind.minimum(zn, lim), zn)), run
+
+    def integrate(self, kind: Kind, x1, x2, z, bias, ua, u_out, run):
+        """The integrator after a sample at state (x1, x2) with integrator z and clamp run
+        `run` before it, whose output u_out was applied as ua (anti_windup "applied"; floats
+        or arrays): (z, run), the law's z' at the prediction under ua, `guard`ed where ua was
+        clamped (by the rig: ua != u_out; or at the controller's own bounds)."""
+        ea, e1, e2, k1, k2, k3, t = self._law
+        copysign = kind.copysign
+        if self._implicit:
+            a1, b1, a2, b2 = self.solver.coefficients(x1, x2, bias)
+            if self.solver.linear:
+                dz = t * (a2 + b2 * ua + k1 * (a1 + b1 * ua))
+            else:
+                x1n = a1 + b1 * ua
+                w = a2 + b2 * ua + k1 * copysign(abs(x1n) ** ea, x1n)
+                dz = t * copysign(abs(w) ** e2, w)
+        else:
+            u0 = x2 + k1 * copysign(abs(x1) ** ea, x1)
+            dz = t * copysign(abs(u0) ** e2, u0)
+        above = (ua < u_out) | (ua >= self.u_max)
+        below = (ua > u_out) | (ua <= self.u_min)
+        return self.guard(kind, z + dz, ua, above, below, run)
 
 
 class GainArrays:
@@ -205,13 +288,30 @@ class BatchPPI:
         self.u = np.full(n, hold_input(ctrl.plant))
         self.saturated = np.zeros(n, dtype=bool)
         self._started = False
+        self._last: tuple | None = None
+        self._run = np.zeros(n, dtype=np.int64)
 
-    def update(self, x1: np.ndarray, x2: np.ndarray, bias=None) -> np.ndarray:
+    def update(self, x1: np.ndarray, x2: np.ndarray, bias=None, applied=None) -> np.ndarray:
         """The inputs for this sample from the states (and the acceleration biases, if fed);
-        updates the integrators."""
+        updates the integrators. `applied`: the inputs the rigs really applied over the last
+        period (`PPIController.tell_applied`, elementwise), or None."""
         c = self.c
         if not self._started:
             self._started = True
             self.z = c.initial_z(ARRAYS, x1, x2, self.z, bias)
-        self.u, self.z, self.saturated, _ = c.step(ARRAYS, x1, x2, self.z, self.u, bias)
+        elif applied is not None and self._last is not None and not c._conditional:
+            differs = applied != self.u
+            if differs.any():
+                lx1, lx2, lz, lb, lrun = self._last
+                z, run = c.integrate(ARRAYS, lx1, lx2, lz, lb, applied, self.u, lrun)
+                self.z = np.where(differs, z, self.z)
+                self._run = np.where(differs, run, self._run)
+        if applied is not None:
+            self._last = (x1, x2, self.z, bias, self._run)
+        self.u, z, self.saturated, _ = c.step(ARRAYS, x1, x2, self.z, self.u, bias)
+        if c._conditional:
+            self.z = z
+        else:
+            u = self.u
+            self.z, self._run = c.guard(ARRAYS, z, u, u >= c.u_max, u <= c.u_min, self._run)
         return self.u
