@@ -477,7 +477,7 @@ CONTROLLER_SCHEMA: Schema = {
         # m/s^3 per sample; removes the offset of a force that grows at a constant rate;
         # docs/control-study.md, "Disturbances that are not constant")
         "bias_model": (str, one_of("constant", "ramp"), "constant"),
-        "bias_rate_std": (float, positive, 1e-4),
+        "bias_rate_std": (float, positive, 0.01),
     },
     # the rig family the config is meant to hold on (relative to the --plant model): the
     # pre-arm check simulates its edges too; every key optional
@@ -515,7 +515,7 @@ class EstimatorConfig:
     bias_std: float = 0.01
     feed_bias: bool = False
     bias_model: str = "constant"
-    bias_rate_std: float = 1e-4
+    bias_rate_std: float = 0.01
 
 
 @dataclass(frozen=True)

@@ -306,8 +306,7 @@ class BatchPPI:
                 z, run = c.integrate(ARRAYS, lx1, lx2, lz, lb, applied, self.u, lrun)
                 self.z = np.where(differs, z, self.z)
                 self._run = np.where(differs, run, self._run)
-        if applied is not None:
-            self._last = (x1, x2, self.z, bias, self._run)
+        self._last = (x1, x2, self.z, bias, self._run)
         self.u, z, self.saturated, _ = c.step(ARRAYS, x1, x2, self.z, self.u, bias)
         if c._conditional:
             self.z = z
