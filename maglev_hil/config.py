@@ -478,6 +478,9 @@ CONTROLLER_SCHEMA: Schema = {
         # docs/control-study.md, "Disturbances that are not constant")
         "bias_model": (str, one_of("constant", "ramp"), "constant"),
         "bias_rate_std": (float, positive, 0.01),
+        # a resonator at a known frequency of a periodic force (0: none), its process noise
+        "periodic_hz": (float, non_negative, 0.0),
+        "periodic_std": (float, positive, 1e-3),
     },
     # the rig family the config is meant to hold on (relative to the --plant model): the
     # pre-arm check simulates its edges too; every key optional
@@ -516,6 +519,8 @@ class EstimatorConfig:
     feed_bias: bool = False
     bias_model: str = "constant"
     bias_rate_std: float = 0.01
+    periodic_hz: float = 0.0
+    periodic_std: float = 1e-3
 
 
 @dataclass(frozen=True)
@@ -547,9 +552,15 @@ def load_controller(path: str | Path) -> ControllerConfig:
         alpha = 1.0
     elif alpha is None:
         raise ConfigError(f"{where}: alpha: missing required key for law: ft_ppi")
-    if d["estimator"]["bias_model"] != "constant" and d["estimator"]["kind"] != "kalman":
-        raise ConfigError(f"{where}: estimator.bias_model: needs estimator.kind: kalman, got "
-                          f"kind {d['estimator']['kind']!r}")
+    est = d["estimator"]
+    for key, on in (("bias_model", est["bias_model"] != "constant"),
+                    ("periodic_hz", est["periodic_hz"] > 0.0)):
+        if on and est["kind"] != "kalman":
+            raise ConfigError(f"{where}: estimator.{key}: needs estimator.kind: kalman, got "
+                              f"kind {est['kind']!r}")
+    if est["periodic_hz"] * d["period_s"] >= 0.5:
+        raise ConfigError(f"{where}: estimator.periodic_hz: must be below the Nyquist "
+                          f"frequency {0.5 / d['period_s']:g} Hz, got {est['periodic_hz']}")
     out = d["output"]
     if out["u_min"] is not None and out["u_max"] is not None and out["u_min"] >= out["u_max"]:
         raise ConfigError(f"{where}: output.u_max: must be > output.u_min")
@@ -564,7 +575,8 @@ def load_controller(path: str | Path) -> ControllerConfig:
         u_max=out["u_max"],
         estimator=EstimatorConfig(**{k: d["estimator"][k] for k in
                                      ("kind", "tau_s", "accel_std", "bias_std", "feed_bias",
-                                      "bias_model", "bias_rate_std")}),
+                                      "bias_model", "bias_rate_std", "periodic_hz",
+                                      "periodic_std")}),
         source=where,
         uncertainty={k: v for k, v in d["uncertainty"].items() if v is not None},
         tuning={k: v for k, v in d["tuning"].items() if v is not None},

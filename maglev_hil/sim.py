@@ -427,7 +427,8 @@ def simulate_family(
             if pair not in cache:
                 cache[pair] = KalmanEstimator(
                     period, p, spec.noise_std_m, pair[0], pair[1],
-                    bias_rate_std=est.bias_rate_std).gain
+                    bias_rate_std=est.bias_rate_std, periodic_hz=est.periodic_hz,
+                    periodic_std=cc.estimator.periodic_std).gain
         ks = np.array([cache[pair] for pair in zip(a_std.tolist(), b_std.tolist(),
                                                    strict=True)])
         est.gain = tuple(ks[:, j] for j in range(ks.shape[1]))

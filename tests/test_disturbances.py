@@ -116,6 +116,20 @@ def test_ramp_model_removes_the_ramp_offset_of_the_finite_time_law(pc):
     assert np.mean(np.abs(new.mean_residual_m)) < 0.25 * np.mean(old.mean_residual_m)
 
 
+def test_a_resonator_removes_a_periodic_force_at_its_frequency(pc):
+    """1 % m g0 at 20 Hz, ppi_tuned, deviation over 1.5..2 s (columns: no force, the sine).
+    Measured (seed 0): without a resonator 4.86 / 6.2 um; with periodic_hz 20: the sine's
+    penalty gone, a few tenths of a percent of noise on the rest."""
+    cc = _ctrl("ppi_tuned")
+    res = dataclasses.replace(cc, estimator=dataclasses.replace(cc.estimator, periodic_hz=20.0))
+    rigs = RigFamily(sine_rel=np.array([0.0, 0.01]), sine_hz=20.0)
+    spec = RunSpec(duration_s=2.0)
+    old = simulate_family(pc, cc, rigs, [0, 0], spec, window=(1.5, 2.0)).std_residual_m
+    new = simulate_family(pc, res, rigs, [0, 0], spec, window=(1.5, 2.0)).std_residual_m
+    assert old[1] > 1.2 * old[0]
+    assert new[1] < 1.01 * new[0] and new[0] < 1.02 * old[0]
+
+
 def test_ramp_model_config_is_validated(tmp_path):
     base = (CTRL / "ppi_tuned.yaml").read_text()
     good = tmp_path / "good.yaml"
@@ -133,7 +147,12 @@ def test_ramp_model_config_is_validated(tmp_path):
                       (base.replace("feed_bias: true", "feed_bias: true\n  bias_rate_std: 0"),
                        "bias_rate_std"),
                       (base.replace("bumpless: false", "bumpless: false\nanti_windup: freeze"),
-                       "anti_windup")]:
+                       "anti_windup"),
+                      (base.replace("feed_bias: true", "feed_bias: true\n  periodic_hz: 500"),
+                       "periodic_hz"),
+                      (base.replace("kind: kalman", "kind: dirty").replace(
+                          "feed_bias: true", "feed_bias: true\n  periodic_hz: 5"),
+                       "periodic_hz")]:
         bad = tmp_path / "bad.yaml"
         bad.write_text(text)
         with pytest.raises(ConfigError, match=key):

@@ -54,5 +54,6 @@ def build_estimator(
     opts = {"tau_s": e.tau_s} if e.kind == "dirty" else {
         "accel_std": e.accel_std, "bias_std": e.bias_std,
         "delay_samples": pc.sensor.delay_samples,
-        "bias_rate_std": e.bias_rate_std if e.bias_model == "ramp" else 0.0}
+        "bias_rate_std": e.bias_rate_std if e.bias_model == "ramp" else 0.0,
+        "periodic_hz": e.periodic_hz, "periodic_std": e.periodic_std}
     return make_estimator(e.kind, period_s or cc.period_s, pc.params, sigma, **opts)

@@ -8,6 +8,8 @@ controller's accuracy is won or lost (docs/paper/errata.md), so two are offered:
 * ``kalman``: a steady-state Kalman filter on the plant model with the applied input, plus an
   acceleration-bias state that absorbs model error (an unknown theta, as in (1)). The gain is
   computed once at construction, so each sample costs a handful of float operations.
+  Optionally the bias is a ramp (a bias-rate state) and/or carries a resonator at a known
+  frequency (`KalmanEstimator`: bias_rate_std, periodic_hz).
 
 Both implement `update(y, u_prev, steps=1) -> (x1_hat, x2_hat)`: the new measurement, the
 input that was held since the previous estimate, and the number of periods since then (more
@@ -107,6 +109,13 @@ class KalmanEstimator:
 
     `d` is the acceleration bias (m/s^2): what the model's acceleration lacks. A controller
     built with feed_bias reads it at every update (`PPIController.bias_source`).
+
+    Disturbances that are not constant (docs/control-study.md): with bias_rate_std > 0 the
+    bias is an integrated random walk (a bias-rate state rd, d' = rd, rd' = w: the "ramp"
+    model), which tracks a force growing at a constant rate without a lag, so the offset a
+    ramp leaves with the constant model goes; with periodic_hz > 0 a resonator (c, s) at
+    that frequency adds a periodic acceleration c, which tracks a force at that known
+    frequency without a lag. In these extended models d = db + c (db the random-walk part).
     """
 
     def __init__(
@@ -118,6 +127,8 @@ class KalmanEstimator:
         bias_std: float = 0.01,
         delay_samples: int = 0,
         bias_rate_std: float = 0.0,
+        periodic_hz: float = 0.0,
+        periodic_std: float = 1e-3,
     ) -> None:
         if not period_s > 0.0:
             raise ValueError("period_s must be positive")
@@ -125,6 +136,9 @@ class KalmanEstimator:
             raise ValueError(f"delay_samples must be 0 or 1, got {delay_samples}")
         if not bias_rate_std >= 0.0:
             raise ValueError(f"bias_rate_std must be >= 0, got {bias_rate_std}")
+        if not (periodic_hz >= 0.0 and periodic_hz * period_s < 0.5 and periodic_std > 0.0):
+            raise ValueError(f"periodic_hz must be in [0, the Nyquist frequency) and "
+                             f"periodic_std > 0, got {periodic_hz}, {periodic_std}")
         self.delay = delay_samples
         self._u_old = 0.0  # with a delay: the input held over the period before the reading
         self.plant = plant
@@ -135,36 +149,66 @@ class KalmanEstimator:
         #: tracked without a lag; `bias_rate_std` > 0)
         self.bias_model = "ramp" if bias_rate_std > 0.0 else "constant"
         self.bias_rate_std = bias_rate_std
+        #: a resonator at periodic_hz (0: none): two more states (c, s), an undamped
+        #: oscillator whose c is a periodic acceleration at that frequency (process noise
+        #: periodic_std per sample): a force at a known frequency is tracked without a lag
+        self.periodic_hz = periodic_hz
+        self._extended = bias_rate_std > 0.0 or periodic_hz > 0.0
         self._half_t = 0.5 * period_s
         self._t = period_s
         r = max(sigma_m, 1e-9) ** 2
-        if self.bias_model == "constant":
+        if not self._extended:
             a = np.array([[1.0, pr.phi, pr.psi], [0.0, pr.decay, pr.phi], [0.0, 0.0, 1.0]])
             g = np.array([pr.psi, pr.phi, 0.0])
             q = np.outer(g, g) * accel_std**2 + np.diag([0.0, 0.0, bias_std**2])
             k = steady_state_gain(a, np.array([1.0, 0.0, 0.0]), q, r)
-            #: (k1, k2, k3) (and k4 for the ramp model): floats, or per-run arrays in a
-            #: vectorised family (`sim.simulate_family`)
+            #: (k1, k2, k3), and one more per state of the extended models (rd; c, s):
+            #: floats, or per-run arrays in a vectorised family (`sim.simulate_family`)
             self.gain: tuple[Any, ...] = (float(k[0]), float(k[1]), float(k[2]))
         else:
-            # the bias over a period is held at its mid-period value d + rd*T/2
-            h = self._half_t
-            a = np.array([[1.0, pr.phi, pr.psi, pr.psi * h], [0.0, pr.decay, pr.phi, pr.phi * h],
-                          [0.0, 0.0, 1.0, period_s], [0.0, 0.0, 0.0, 1.0]])
-            g = np.array([pr.psi, pr.phi, 0.0, 0.0])
-            q = np.outer(g, g) * accel_std**2 + np.diag([0.0, 0.0, bias_std**2,
-                                                          bias_rate_std**2])
-            k = steady_state_gain(a, np.array([1.0, 0.0, 0.0, 0.0]), q, r)
-            self.gain = (float(k[0]), float(k[1]), float(k[2]), float(k[3]))
+            a, q = self._extended_model(pr, period_s, accel_std, bias_std, bias_rate_std,
+                                        periodic_hz, periodic_std)
+            h = np.zeros(a.shape[0])
+            h[0] = 1.0
+            k = steady_state_gain(a, h, q, r)
+            self.gain = tuple(float(v) for v in k)
         self.x1 = math.nan
         self.x2 = 0.0
         self.d = 0.0
-        #: the bias rate (m/s^3): 0 and never updated with the constant model
-        self.rd = 0.0
+        #: the extended models' states: the random-walk bias db, its rate rd (m/s^3), the
+        #: resonator (c, s); there d = db + c is the whole acceleration bias (what a
+        #: controller with feed_bias reads)
+        self.db = self.rd = self.c = self.s = 0.0
+
+    def _extended_model(self, pr, period_s, accel_std, bias_std, rate_std, hz, p_std):  # noqa: ANN001
+        """(A, Q) of the extended filter, states x1, x2, db[, rd][, c, s]: the bias over a
+        period held at db + rd*T/2 + c (c at the period's start), the resonator rotated by
+        2 pi hz T."""
+        n = 3 + (rate_std > 0.0) + 2 * (hz > 0.0)
+        a = np.eye(n)
+        a[0, 1], a[1, 1] = pr.phi, pr.decay
+        a[0, 2], a[1, 2] = pr.psi, pr.phi
+        q = np.zeros((n, n))
+        g = np.zeros(n)
+        g[0], g[1] = pr.psi, pr.phi
+        q += np.outer(g, g) * accel_std**2
+        q[2, 2] = bias_std**2
+        j = 3
+        if rate_std > 0.0:
+            a[0, j], a[1, j], a[2, j] = pr.psi * self._half_t, pr.phi * self._half_t, period_s
+            q[j, j] = rate_std**2
+            j += 1
+        if hz > 0.0:
+            cw, sw = math.cos(2 * math.pi * hz * period_s), math.sin(2 * math.pi * hz * period_s)
+            self._rot = (cw, sw)
+            a[0, j], a[1, j] = pr.psi, pr.phi
+            a[j:j + 2, j:j + 2] = [[cw, -sw], [sw, cw]]
+            q[j, j] = q[j + 1, j + 1] = p_std**2
+        return a, q
 
     def reset(self, y_m: float) -> None:
         self.x1, self.x2, self.d = y_m, 0.0 * y_m, 0.0 * y_m
-        self.rd = 0.0 * y_m
+        self.db = self.rd = self.c = self.s = 0.0 * y_m
         self._u_old = 0.0 * y_m
 
     def update(self, y_m: float, u_prev: float, steps: int = 1) -> tuple[float, float]:
@@ -179,8 +223,8 @@ class KalmanEstimator:
 
         `steps` periods since the previous sample: the prediction is repeated that many times
         (u_prev held throughout, l(x1) at each predicted position), then one correction."""
-        if self.bias_model == "ramp":
-            return self._step_ramp(y_m, u_prev, steps)
+        if self._extended:
+            return self._step_extended(y_m, u_prev, steps)
         phi, psi, decay, g0 = self._coef
         p = self.plant
         x1, x2 = self.x1, self.x2
@@ -205,25 +249,37 @@ class KalmanEstimator:
             return x1 + phi * x2 + psi * acc, decay * x2 + phi * acc
         return x1, x2
 
-    def _step_ramp(self, y_m, u_prev, steps: int = 1):
-        """`step` with the ramp bias model: the bias d + rd*T/2 held over each period, d
-        advanced by rd*T, one correction of all four states."""
+    def _step_extended(self, y_m, u_prev, steps: int = 1):
+        """`step` with the extended models: the bias db + rd*T/2 + c held over each period,
+        db advanced by rd*T, the resonator rotated; one correction of every state."""
         phi, psi, decay, g0 = self._coef
         p, h, t = self.plant, self._half_t, self._t
-        x1, x2, d, rd = self.x1, self.x2, self.d, self.rd
+        ramp, res = self.bias_model == "ramp", self.periodic_hz > 0.0
+        x1, x2, db, rd, c, sn = self.x1, self.x2, self.db, self.rd, self.c, self.s
+        if res:
+            cw, sw = self._rot
         if self.delay:
             u_first, self._u_old = self._u_old, u_prev
         else:
             u_first = u_prev
         for i in range(steps):
-            acc = input_gain_at(x1, p) * (u_first if i == 0 else u_prev) - g0 + d + h * rd
-            x1, x2, d = x1 + phi * x2 + psi * acc, decay * x2 + phi * acc, d + t * rd
+            acc = input_gain_at(x1, p) * (u_first if i == 0 else u_prev) - g0 + db + h * rd + c
+            x1, x2, db = x1 + phi * x2 + psi * acc, decay * x2 + phi * acc, db + t * rd
+            if res:
+                c, sn = cw * c - sw * sn, sw * c + cw * sn
         innov = y_m - x1
-        k1, k2, k3, k4 = self.gain
-        self.x1 = x1 = x1 + k1 * innov
-        self.x2 = x2 = x2 + k2 * innov
-        self.d = d = d + k3 * innov
-        self.rd = rd = rd + k4 * innov
+        k = self.gain
+        self.x1 = x1 = x1 + k[0] * innov
+        self.x2 = x2 = x2 + k[1] * innov
+        self.db = db = db + k[2] * innov
+        j = 3
+        if ramp:
+            self.rd = rd = rd + k[3] * innov
+            j = 4
+        if res:
+            self.c = c = c + k[j] * innov
+            self.s = sn + k[j + 1] * innov
+        self.d = d = db + c
         if self.delay:
             acc = input_gain_at(x1, p) * u_prev - g0 + d + h * rd
             return x1 + phi * x2 + psi * acc, decay * x2 + phi * acc
@@ -234,7 +290,8 @@ def make_estimator(
     kind: str, period_s: float, plant: PlantParams, sigma_m: float, **options: float
 ) -> Estimator:
     """An estimator by name: "dirty" (options tau_s) or "kalman" (accel_std, bias_std,
-    delay_samples, bias_rate_std: > 0 for the ramp bias model)."""
+    delay_samples, bias_rate_std: > 0 for the ramp bias model, periodic_hz / periodic_std:
+    a resonator)."""
     if kind == "dirty":
         return DirtyDerivative(period_s, options.get("tau_s", 0.003))
     if kind == "kalman":
