@@ -118,8 +118,8 @@ def test_ramp_model_removes_the_ramp_offset_of_the_finite_time_law(pc):
 
 def test_a_resonator_removes_a_periodic_force_at_its_frequency(pc):
     """1 % m g0 at 20 Hz, ppi_tuned, deviation over 1.5..2 s (columns: no force, the sine).
-    Measured (seed 0): without a resonator 4.86 / 6.2 um; with periodic_hz 20: the sine's
-    penalty gone, a few tenths of a percent of noise on the rest."""
+    Measured (seed 0): without a resonator 4.84 / 6.10 um; with periodic_hz 20: 4.853 /
+    4.853 um, the sine's penalty gone for +0.3 % of deviation."""
     cc = _ctrl("ppi_tuned")
     res = dataclasses.replace(cc, estimator=dataclasses.replace(cc.estimator, periodic_hz=20.0))
     rigs = RigFamily(sine_rel=np.array([0.0, 0.01]), sine_hz=20.0)

@@ -9,7 +9,8 @@ over the last 2 s of each run, under
 * a sinusoidal force of 1 % m g0 at 5 Hz and at 20 Hz,
 
 with the estimator as the config has it ("before": today's constant-bias Kalman filter) and
-with the ramp bias model (`estimator.bias_model: ramp`, "after"); then the anti-windup
+with the ramp bias model (`estimator.bias_model: ramp`, "after"), and with a resonator at
+the sine's (known) frequency (`estimator.periodic_hz`); then the anti-windup
 before (conditional integration) and after ("applied") on the model rig, under a driver
 bound that noise touches and a force pulse that saturates it; and where offset removal ends
 with an undithered quantised sensor.
@@ -128,6 +129,39 @@ def force_table(pc: PlantConfig, cc: ControllerConfig, args: argparse.Namespace)
     return out
 
 
+def resonator_table(pc: PlantConfig, cc: ControllerConfig,
+                    args: argparse.Namespace) -> list[str]:
+    """A resonator at the sine's frequency (known), on the ramp model: the rows no force (its
+    cost), the sine at that frequency, and the sine 5 % off it (a resonator mistuned)."""
+    rigs = draw_family(args.rigs, FAMILY_SEED)
+    n = args.rigs * args.seeds
+    base = {k: np.repeat(v, args.seeds) for k, v in rigs.items()}
+    d = args.duration
+    win = (d - 2.0, d)
+    out = [f"**{cc.name}**, a resonator at a known frequency (`periodic_hz`, periodic_std "
+           f"{cc.estimator.periodic_std:g}, on the ramp model; {n} runs per row; deviation "
+           f"over {win[0]:g}..{win[1]:g} s)", "",
+           "| resonator | force | deviation before [um] | ramp model [um] | ramp model + "
+           "resonator [um] |", "|---|---|---|---|---|"]
+    for hz in (5.0, 20.0):
+        rows = [("none", 0.0, hz), (f"1 % at {hz:g} Hz", 0.01, hz),
+                (f"1 % at {1.05 * hz:g} Hz (5 % off)", 0.01, 1.05 * hz)]
+        cols = {k: np.tile(v, len(rows)) for k, v in base.items()}
+        cols["sine_rel"] = np.repeat([r[1] for r in rows], n)
+        cols["sine_hz"] = np.repeat([r[2] for r in rows], n)
+        seeds = list(range(n)) * len(rows)
+        ramp = after(cc, args.bias_rate_std)
+        res = dataclasses.replace(ramp, estimator=dataclasses.replace(ramp.estimator,
+                                                                      periodic_hz=hz))
+        sd = [simulate_family(pc, c, RigFamily(**cols), seeds, RunSpec(duration_s=d),
+                              window=win).std_residual_m for c in (before(cc), ramp, res)]
+        for j, (label, _, _) in enumerate(rows):
+            sl = slice(j * n, (j + 1) * n)
+            out.append(f"| {hz:g} Hz | {label} | " + " | ".join(
+                f"{1e6 * np.mean(v[sl]):.2f}" for v in sd) + " |")
+    return out
+
+
 def saturation_table(pc: PlantConfig, cc: ControllerConfig,
                      args: argparse.Namespace) -> list[str]:
     us = hold_input(pc.params)
@@ -221,8 +255,8 @@ def main(argv: list[str] | None = None) -> int:
           f"; {' '.join(sys.argv[1:]) or '(defaults)'}; ramp model bias_rate_std "
           f"{args.bias_rate_std:g}\n")
     for cc in ccs:
-        for table in (force_table(model, cc, args), saturation_table(model, cc, args),
-                      sensor_table(pc, cc, args)):
+        for table in (force_table(model, cc, args), resonator_table(model, cc, args),
+                      saturation_table(model, cc, args), sensor_table(pc, cc, args)):
             print("\n".join(table) + "\n", flush=True)
     print(f"({time.perf_counter() - t0:.0f} s)")
     return 0
