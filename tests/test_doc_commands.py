@@ -84,6 +84,8 @@ SHORT_RUN: dict[str, dict[str, str]] = {
     # load a shared machine on purpose); --need 0, since its verdict (how many observing runs
     # a stall may end) measures this machine: the observing run's own status is the README
     # main job's, tested by its own commands
+    "tools/bench_disturbance.py": {"--controller": "ppi_tuned", "--rigs": "1", "--seeds": "1",
+                                   "--duration": "2.5"},
     "tools/bench_first_command.py": {"--runs": "1", "--need": "0", "--busy": "0",
                                      "--writers": "0", "--duration": MAIN_DURATION_S,
                                      "--seeds": "1"},

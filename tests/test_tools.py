@@ -56,6 +56,15 @@ def test_bench_sim_bad_options(args):
     _assert_one_line_exit_2(_tool("bench_sim.py", *args))
 
 
+@pytest.mark.parametrize("args", [
+    ["--controller", "nosuch"], ["--controller", "ft_ppi_sim", "--rigs", "0"],
+    ["--seeds", "-1"], ["--duration", "1"], ["--duration", "nan"], ["--bias-rate-std", "0"],
+    ["--controller", "ppi", "--bias-rate-std", "x"],
+])
+def test_bench_disturbance_bad_options(args):
+    _assert_one_line_exit_2(_tool("bench_disturbance.py", *args))
+
+
 @pytest.mark.parametrize("args", [["--number", "0"], ["--number", "-5"], ["--number", "1e3"],
                                   ["--repeat", "0"], ["--repeat", "-1"]])
 def test_bench_protocol_bad_options(args):

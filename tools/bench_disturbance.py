@@ -228,7 +228,8 @@ def sensor_table(pc: PlantConfig, cc: ControllerConfig, args: argparse.Namespace
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = OneLineParser(prog="bench_disturbance.py", description=__doc__.split("\n\n")[0])
+    ap = OneLineParser(prog="bench_disturbance.py", description=__doc__,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--controller", action="append", default=None,
                     help="a controller config (packaged name or path); repeat for several "
                          "(default: ft_ppi_tuned and ppi_tuned)")
