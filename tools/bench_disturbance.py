@@ -16,7 +16,7 @@ bound that noise touches and a force pulse that saturates it; and where offset r
 with an undithered quantised sensor.
 
     python tools/bench_disturbance.py [--controller ft_ppi_tuned --controller ppi_tuned]
-        [--rigs 4] [--seeds 2] [--duration 6] [--bias-rate-std 0.01]
+        [--rigs 4] [--seeds 2] [--duration 6] [--bias-rate-std S]
 """
 
 from __future__ import annotations
@@ -75,6 +75,14 @@ def _duration(text: str) -> float:
         raise argparse.ArgumentTypeError(f"must be in 2.5..600 s (the window is the last "
                                          f"2 s), got {text!r}")
     return v
+
+
+def default_rate_std(cc: ControllerConfig) -> float:
+    """The ramp model's bias-rate noise for a config: its own if it has the ramp model, else
+    max(0.01, 2 x bias_std) (measured: ft_ppi_tuned 0.01, +0.4 % deviation on the family;
+    ppi_tuned 0.027; a larger one costs deviation, a smaller one leaves a slow tail)."""
+    e = cc.estimator
+    return e.bias_rate_std if e.bias_model == "ramp" else max(0.01, 2.0 * e.bias_std)
 
 
 def before(cc: ControllerConfig) -> ControllerConfig:
@@ -237,8 +245,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seeds", type=_positive_int, default=2, help="noise seeds per rig")
     ap.add_argument("--duration", type=_duration, default=6.0,
                     help="seconds per run; the window is the last 2 s")
-    ap.add_argument("--bias-rate-std", type=positive, default=0.01,
-                    help="the ramp model's bias-rate process noise (m/s^3 per sample)")
+    ap.add_argument("--bias-rate-std", type=positive, default=None,
+                    help="the ramp model's bias-rate process noise (m/s^3 per sample); "
+                         "default: the config's if it has the ramp model, else "
+                         "max(0.01, 2 x its bias_std), what was measured to cost least")
     args = ap.parse_args(argv)
     try:
         pc = load_plant(DEFAULT_PLANT)
@@ -253,9 +263,11 @@ def main(argv: list[str] | None = None) -> int:
     t0 = time.perf_counter()
     print(f"# bench_disturbance: {platform.node()}, {platform.processor() or platform.machine()}"
           f", {os.cpu_count()} CPUs, Python {platform.python_version()}, numpy {np.__version__}"
-          f"; {' '.join(sys.argv[1:]) or '(defaults)'}; ramp model bias_rate_std "
-          f"{args.bias_rate_std:g}\n")
+          f"; {' '.join(sys.argv[1:]) or '(defaults)'}\n")
+    given = args.bias_rate_std
     for cc in ccs:
+        args.bias_rate_std = given or default_rate_std(cc)
+        print(f"## {cc.name}: the ramp model with bias_rate_std {args.bias_rate_std:g}\n")
         for table in (force_table(model, cc, args), resonator_table(model, cc, args),
                       saturation_table(model, cc, args), sensor_table(pc, cc, args)):
             print("\n".join(table) + "\n", flush=True)
