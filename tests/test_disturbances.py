@@ -206,6 +206,17 @@ def test_offset_returns_to_zero_after_a_saturated_interval(pc, where):
     assert r.stable.all() and abs(r.mean_residual_m[0]) < 5e-8
 
 
+def test_anti_windup_changes_nothing_without_saturation(pc):
+    cc = _ctrl("ppi_tuned")
+    spec = RunSpec(duration_s=0.4)
+    a = simulate_family(pc, cc, RigFamily(force_rel=0.005), [0, 1], spec, window=(0.2, 0.4))
+    b = simulate_family(pc, dataclasses.replace(cc, anti_windup="conditional"),
+                        RigFamily(force_rel=0.005), [0, 1], spec, window=(0.2, 0.4))
+    assert cc.anti_windup == "applied"
+    for name in ("mean_residual_m", "std_residual_m", "energy_j", "final_abs_x1_m"):
+        assert np.array_equal(getattr(a, name), getattr(b, name)), name
+
+
 def test_sustained_clamp_holds_the_integral_term_within_it():
     c = PPIController(load_controller(CTRL / "ppi.yaml").gains, 1e-3, P, u_max=0.02)
     for _ in range(60):  # far below the set point: the law asks for volts
