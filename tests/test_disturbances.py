@@ -37,9 +37,9 @@ def _ramp_model(cc, rate_std: float = 0.03):  # noqa: ANN001, ANN202
 
 
 def _ctrl(name: str, **kw):  # noqa: ANN003, ANN202
+    """A paper config (gains (14) or (15), which no re-tuning moves) with the bias fed."""
     cc = load_controller(CTRL / f"{name}.yaml")
-    if name == "ft_ppi_experiment":  # the paper's gains (15) with the bias fed
-        cc = dataclasses.replace(cc, estimator=dataclasses.replace(cc.estimator, feed_bias=True))
+    cc = dataclasses.replace(cc, estimator=dataclasses.replace(cc.estimator, feed_bias=True))
     return dataclasses.replace(cc, **kw)
 
 
@@ -61,7 +61,7 @@ def test_advance_rig_with_zero_forces_is_bit_identical():
 def test_family_columns_without_the_new_forces_are_unchanged(pc):
     """A column whose new fields are zero (inf bounds) runs exactly as the family without
     them, beside columns that have them: the varying path adds exact zeros."""
-    cc = _ctrl("ppi_tuned")
+    cc = _ctrl("ppi")
     spec = RunSpec(duration_s=0.4)
     base = simulate_family(pc, cc, RigFamily(force_rel=0.005), [0, 1], spec, window=(0.2, 0.4))
     mixed = RigFamily(force_rel=0.005, ramp_rel_per_s=np.array([0.0, 0.0, 0.02]),
@@ -86,10 +86,11 @@ def test_ramp_model_with_no_rate_noise_is_the_constant_model():
 
 # -- the ramp bias model ---------------------------------------------------------------------------
 def test_ramp_model_removes_the_ramp_offset(pc):
-    """A ramp of 1 % m g0 per second from t = 0 on the model rig, ppi_tuned, mean residual
-    over 2..3 s. Measured (seeds 0 and 1): +3.0e-7 / +3.1e-7 m with the constant bias,
-    -1.7e-9 / +9.5e-9 m with the ramp model (ratio of the means 0.019; asserted: < 0.1)."""
-    cc = _ctrl("ppi_tuned")
+    """A ramp of 1 % m g0 per second from t = 0 on the model rig, the paper's P-PI (14) with
+    the bias fed, mean residual over 2..3 s. Measured (seeds 0 and 1): +3.5e-7 / +3.6e-7 m
+    with the constant bias, ~+5e-9 / +1.3e-8 m with the ramp model (bias_rate_std 0.02..0.05;
+    ratio of the means 0.025; asserted: < 0.1)."""
+    cc = _ctrl("ppi")
     spec = RunSpec(duration_s=3.0)
     rigs = RigFamily(ramp_rel_per_s=0.01)
     old = simulate_family(pc, cc, rigs, [0, 1], spec, window=(2.0, 3.0))
@@ -117,10 +118,10 @@ def test_ramp_model_removes_the_ramp_offset_of_the_finite_time_law(pc):
 
 
 def test_a_resonator_removes_a_periodic_force_at_its_frequency(pc):
-    """1 % m g0 at 20 Hz, ppi_tuned, deviation over 1.5..2 s (columns: no force, the sine).
-    Measured (seed 0): without a resonator 4.84 / 6.10 um; with periodic_hz 20: 4.853 /
-    4.853 um, the sine's penalty gone for +0.3 % of deviation."""
-    cc = _ctrl("ppi_tuned")
+    """1 % m g0 at 20 Hz, P-PI (14) with the bias, deviation over 1.5..2 s (columns: no force,
+    the sine). Measured (seed 0): without a resonator 4.74 / 8.22 um; with periodic_hz 20:
+    4.764 / 4.763 um, the sine's penalty gone for +0.5 % of deviation."""
+    cc = _ctrl("ppi")
     res = dataclasses.replace(cc, estimator=dataclasses.replace(cc.estimator, periodic_hz=20.0))
     rigs = RigFamily(sine_rel=np.array([0.0, 0.01]), sine_hz=20.0)
     spec = RunSpec(duration_s=2.0)
@@ -131,7 +132,8 @@ def test_a_resonator_removes_a_periodic_force_at_its_frequency(pc):
 
 
 def test_ramp_model_config_is_validated(tmp_path):
-    base = (CTRL / "ppi_tuned.yaml").read_text()
+    base = (CTRL / "ppi.yaml").read_text().rstrip("\n") + "\n  feed_bias: true\n"
+    assert "kind: kalman" in base and "bumpless: false" in base
     good = tmp_path / "good.yaml"
     good.write_text(base.replace("feed_bias: true", "feed_bias: true\n  bias_model: ramp\n"
                                  "  bias_rate_std: 0.05"))
@@ -168,22 +170,22 @@ def _mean(pc, cc, rigs, tell=False):  # noqa: ANN001, ANN202
 
 
 def test_anti_windup_keeps_zero_offset_at_a_bound_noise_touches(pc):
-    """The controller's own bound 3 % below the hold input: the noise in u (sd ~0.5 mV)
-    reaches it a quarter of the time. Measured (1..2 s, seeds 0, 1): conditional +1.9e-6 /
-    +2.2e-6 m, applied +1.8e-8 / +1.2e-8 m."""
-    cc = _ctrl("ppi_tuned", u_min=0.97 * US)
+    """The controller's own bound 2 % below the hold input, which the noise in u reaches
+    now and then. Measured (1..2 s, seeds 0..3): conditional +6.2e-7 / +8.3e-7 / +5.7e-7 /
+    +6.5e-7 m, applied +3.4e-8 / +3.7e-8 / -3.9e-9 / +1.5e-8 m."""
+    cc = _ctrl("ppi", u_min=0.98 * US)
     old = _mean(pc, dataclasses.replace(cc, anti_windup="conditional"), RigFamily())
     new = _mean(pc, cc, RigFamily())
-    assert np.all(old > 1.0e-6)
-    assert np.all(np.abs(new) < 1.0e-7)
+    assert np.all(old > 3.0e-7)
+    assert np.all(np.abs(new) < 1.5e-7)
 
 
 def test_a_bound_only_the_rig_applies_needs_the_applied_input_told(pc):
     """The same bound on the rig only: told the command, the Kalman bias absorbs what the
-    rig withheld and the command winds (measured -1.8e-4 m); told the applied input, the
-    offset is the controller-bound case's (+3.5e-8 / +2.6e-8 m)."""
-    cc = _ctrl("ppi_tuned")
-    rigs = RigFamily(rig_u_min=0.97 * US)
+    rig withheld and the command winds (measured -1.16e-4 m); told the applied input, the offset
+    is the controller-bound case's (+4.2e-8 / +4.4e-8 m)."""
+    cc = _ctrl("ppi")
+    rigs = RigFamily(rig_u_min=0.98 * US)
     untold = _mean(pc, cc, rigs)
     told = _mean(pc, cc, rigs, tell=True)
     assert np.all(untold < -5e-5)
@@ -196,9 +198,9 @@ def test_offset_returns_to_zero_after_a_saturated_interval(pc, where):
     saturates and the disc falls ~3 mm; 0.7..1.2 s later the offset is back at zero."""
     pulse = {"pulse_rel": -1.0, "pulse_start_s": 0.3, "pulse_end_s": 0.34}
     if where == "controller":
-        cc, rigs = _ctrl("ppi_tuned", u_max=1.5 * US), RigFamily(**pulse)
+        cc, rigs = _ctrl("ppi", u_max=1.5 * US), RigFamily(**pulse)
     else:
-        cc, rigs = _ctrl("ppi_tuned"), RigFamily(rig_u_max=1.5 * US, **pulse)
+        cc, rigs = _ctrl("ppi"), RigFamily(rig_u_max=1.5 * US, **pulse)
     r = simulate_family(pc, cc, rigs, [0], RunSpec(duration_s=1.5), window=(1.0, 1.5), keep=1,
                         tell_applied=where == "rig")
     x1, t = r.series["x1"][:, 0], r.series["t"]
@@ -207,7 +209,7 @@ def test_offset_returns_to_zero_after_a_saturated_interval(pc, where):
 
 
 def test_anti_windup_changes_nothing_without_saturation(pc):
-    cc = _ctrl("ppi_tuned")
+    cc = _ctrl("ppi")
     spec = RunSpec(duration_s=0.4)
     a = simulate_family(pc, cc, RigFamily(force_rel=0.005), [0, 1], spec, window=(0.2, 0.4))
     b = simulate_family(pc, dataclasses.replace(cc, anti_windup="conditional"),
@@ -227,7 +229,7 @@ def test_sustained_clamp_holds_the_integral_term_within_it():
 def test_tell_applied_floats_match_the_batch():
     """PPIController.tell_applied and BatchPPI(applied=) redo the last integration at the
     input the rig applied, the same on floats and arrays."""
-    g = load_controller(CTRL / "ppi_tuned.yaml").gains
+    g = load_controller(CTRL / "ppi.yaml").gains
     c = PPIController(g, 1e-3, P)
     b = BatchPPI(PPIController(g, 1e-3, P), 1)
     rng = np.random.default_rng(0)

@@ -137,7 +137,8 @@ class PPIController:
         a slew limit): with anti_windup "applied", the last integration step is redone at
         that input (back-calculation); no effect when it equals the output or is NaN."""
         last = self._last
-        if last is None or self._conditional or u_applied != u_applied or u_applied == self.u:
+        u = self.u
+        if last is None or self._conditional or u_applied != u_applied or u != u or u_applied == u:
             return
         x1, x2, z, bias, run = last
         self.z, self._run = self.integrate(FLOATS, x1, x2, z, bias, u_applied, self.u, run)
