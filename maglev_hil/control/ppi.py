@@ -20,10 +20,11 @@ Output saturation to [u_min, u_max] with one of two anti-windups (`anti_windup`)
 
 * ``applied`` (the default): the integrator integrates the law at the input actually applied
   (the clamped output, or the input the rig reports it applied: `PPIController.tell_applied`),
-  always; where that input was clamped, the integral term alone is held within it (from above:
-  -k3*z <= u_applied; from below: -k3*z >= u_applied). Under a clamp that noise touches now
-  and then, the integrator's equilibrium is still the set point (zero mean of the law at the
-  applied input); under a sustained one, z cannot wind past the clamp.
+  always; once a clamp has lasted `SUSTAINED_S` (20 ms), the integral term alone is held
+  within it (from above: -k3*z <= u_applied; from below: -k3*z >= u_applied). Under a clamp
+  that noise touches now and then, the integrator's equilibrium is still the set point (zero
+  mean of the law at the applied input); under a sustained one, z cannot wind past the
+  clamp. Without saturation it computes what ``conditional`` does, bit for bit.
 * ``conditional``: conditional integration (the behaviour before issue 15): the integrator is
   frozen while the output is saturated and integrating would push it further into saturation.
   Frozen samples are left out of the integrator's mean, so a bound that noise touches leaves
