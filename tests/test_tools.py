@@ -59,7 +59,7 @@ def test_bench_sim_bad_options(args):
 @pytest.mark.parametrize("args", [
     ["--controller", "nosuch"], ["--controller", "ft_ppi_sim", "--rigs", "0"],
     ["--seeds", "-1"], ["--duration", "1"], ["--duration", "nan"], ["--bias-rate-std", "0"],
-    ["--controller", "ppi", "--bias-rate-std", "x"],
+    ["--controller", "ppi", "--bias-rate-std", "x"], ["--tables", "force,nosuch"],
 ])
 def test_bench_disturbance_bad_options(args):
     _assert_one_line_exit_2(_tool("bench_disturbance.py", *args))

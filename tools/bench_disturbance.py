@@ -17,6 +17,7 @@ with an undithered quantised sensor.
 
     python tools/bench_disturbance.py [--controller ft_ppi_tuned --controller ppi_tuned]
         [--rigs 4] [--seeds 2] [--duration 6] [--bias-rate-std S]
+        [--tables force,resonator,saturation,sensor]
 """
 
 from __future__ import annotations
@@ -175,7 +176,9 @@ def saturation_table(pc: PlantConfig, cc: ControllerConfig,
     us = hold_input(pc.params)
     seeds = list(range(args.seeds * args.rigs))
     d = args.duration
-    spec = RunSpec(duration_s=d)
+    # from the set point: a bound near u* is a statement about the steady state (a lift from
+    # -5 mm against u_min = 0.97 u* cannot brake the disc, whatever the anti-windup)
+    spec = RunSpec(duration_s=d, x0=(0.0, 0.0))
     win = (d - 2.0, d)
     pulse = {"pulse_rel": -1.0, "pulse_start_s": 1.0, "pulse_end_s": 1.04}
     rows = [
@@ -189,9 +192,10 @@ def saturation_table(pc: PlantConfig, cc: ControllerConfig,
         ("rig-only bound u_max = 1.5 u*, the same pulse", {}, {"rig_u_max": 1.5 * us, **pulse},
          True),
     ]
-    out = [f"**{cc.name}**, anti-windup on the model rig ({len(seeds)} seeds; u* = {us:.5f} V "
-           f"the hold input; mean residual over {win[0]:g}..{win[1]:g} s; the pulse rows also "
-           "the overshoot: the largest x1 above the set point after the pulse, true position)", "",
+    out = [f"**{cc.name}**, anti-windup on the model rig ({len(seeds)} seeds, from the set "
+           f"point; u* = {us:.5f} V the hold input; mean residual over "
+           f"{win[0]:g}..{win[1]:g} s; the pulse rows also the overshoot: the largest x1 above "
+           "the set point after the pulse, true position)", "",
            "| case | mean residual before [m] | after [m] | overshoot after the pulse before / "
            "after [m] |", "|---|---|---|---|"]
     for label, bounds, forces, tell in rows:
@@ -201,8 +205,10 @@ def saturation_table(pc: PlantConfig, cc: ControllerConfig,
             r = simulate_family(pc, c, RigFamily(**forces), seeds, spec, window=win,
                                 keep=len(seeds) if forces.get("pulse_rel") else 0,
                                 tell_applied=tell and which == "after")
-            vals.append(f"{np.mean(r.mean_residual_m):.2e}" if r.stable.all()
-                        else f"{int((~r.stable).sum())} of {len(seeds)} unstable")
+            # from the set point the settling band is empty: stable = stayed in the envelope
+            held = ~np.isfinite(r.diverged_at_s)
+            vals.append(f"{np.mean(r.mean_residual_m):.2e}" if held.all()
+                        else f"{int((~held).sum())} of {len(seeds)} diverged")
             if "x1" in r.series:
                 t = r.series["t"]
                 peaks.append(f"{np.max(r.series['x1'][t >= 1.04]):.2e}")
@@ -235,6 +241,19 @@ def sensor_table(pc: PlantConfig, cc: ControllerConfig, args: argparse.Namespace
     return out
 
 
+TABLES = {"force": force_table, "resonator": resonator_table, "saturation": saturation_table,
+          "sensor": sensor_table}
+
+
+def _tables(text: str) -> list[str]:
+    names = [t.strip() for t in text.split(",")]
+    bad = [t for t in names if t not in TABLES]
+    if bad or not names:
+        raise argparse.ArgumentTypeError(f"unknown table(s) {', '.join(bad) or text!r} "
+                                          f"(expected some of {', '.join(TABLES)})")
+    return names
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = OneLineParser(prog="bench_disturbance.py", description=__doc__,
                        formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -249,6 +268,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="the ramp model's bias-rate process noise (m/s^3 per sample); "
                          "default: the config's if it has the ramp model, else "
                          "max(0.01, 2 x its bias_std), what was measured to cost least")
+    ap.add_argument("--tables", type=_tables, default=",".join(TABLES),
+                    help=f"which tables, comma-separated (default: all of {','.join(TABLES)})")
     args = ap.parse_args(argv)
     try:
         pc = load_plant(DEFAULT_PLANT)
@@ -268,8 +289,8 @@ def main(argv: list[str] | None = None) -> int:
     for cc in ccs:
         args.bias_rate_std = given or default_rate_std(cc)
         print(f"## {cc.name}: the ramp model with bias_rate_std {args.bias_rate_std:g}\n")
-        for table in (force_table(model, cc, args), resonator_table(model, cc, args),
-                      saturation_table(model, cc, args), sensor_table(pc, cc, args)):
+        for name in args.tables:
+            table = TABLES[name](pc if name == "sensor" else model, cc, args)
             print("\n".join(table) + "\n", flush=True)
     print(f"({time.perf_counter() - t0:.0f} s)")
     return 0
