@@ -178,7 +178,7 @@ def saturation_table(pc: PlantConfig, cc: ControllerConfig,
     d = args.duration
     # from the set point: a bound near u* is a statement about the steady state (a lift from
     # -5 mm against u_min = 0.97 u* cannot brake the disc, whatever the anti-windup)
-    spec = RunSpec(duration_s=d, x0=(0.0, 0.0))
+    set_point = RunSpec(duration_s=d, x0=(0.0, 0.0))
     win = (d - 2.0, d)
     pulse = {"pulse_rel": -1.0, "pulse_start_s": 1.0, "pulse_end_s": 1.04}
     rows = [
@@ -187,6 +187,8 @@ def saturation_table(pc: PlantConfig, cc: ControllerConfig,
         ("controller bound u_min = 0.99 u*", {"u_min": 0.99 * us}, {}, False),
         ("rig-only bound u_min = 0.99 u* (before: the estimator told the command; after: "
          "told the applied input)", {}, {"rig_u_min": 0.99 * us}, True),
+        ("the same, lifted from x1(0) = -5 mm (the lift saturates the rig's bound)", {},
+         {"rig_u_min": 0.99 * us, "lift": 1.0}, True),
         ("controller bound u_max = 1.5 u*, pulse -100 % m g0 for 40 ms at 1 s",
          {"u_max": 1.5 * us}, pulse, False),
         ("rig-only bound u_max = 1.5 u*, the same pulse", {}, {"rig_u_max": 1.5 * us, **pulse},
@@ -200,6 +202,8 @@ def saturation_table(pc: PlantConfig, cc: ControllerConfig,
            "after [m] |", "|---|---|---|---|"]
     for label, bounds, forces, tell in rows:
         vals, peaks = [], []
+        forces = dict(forces)
+        spec = RunSpec(duration_s=d) if forces.pop("lift", 0.0) else set_point
         for which, c in (("before", before(cc)), ("after", after(cc, args.bias_rate_std))):
             c = dataclasses.replace(c, estimator=cc.estimator, **bounds)  # the config's bias
             r = simulate_family(pc, c, RigFamily(**forces), seeds, spec, window=win,
