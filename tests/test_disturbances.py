@@ -182,10 +182,10 @@ def test_anti_windup_keeps_zero_offset_at_a_bound_noise_touches(pc):
 
 def test_a_bound_only_the_rig_applies_needs_the_applied_input_told(pc):
     """The same bound on the rig only, lifted from -5 mm (the lift saturates it): told the
-    command, the Kalman bias absorbs what the rig withheld, the command winds to the
-    controller's own bound and stays there, and the disc rests where the rig's bound input
-    holds it (open-loop stable gap: measured -1.16e-4 m); told the applied input, the offset
-    is the controller-bound case's (+4.2e-8 / +4.4e-8 m)."""
+    command, the Kalman bias absorbs what the rig withheld, the command keeps winding (the
+    loop is open), and the disc rests where the rig's bound input holds it (open-loop
+    stable gap: measured -1.16e-4 m); told the applied input, the offset is the
+    controller-bound case's (+4.2e-8 / +4.4e-8 m)."""
     cc = _ctrl("ppi")
     rigs = RigFamily(rig_u_min=0.98 * US)
     untold = _mean(pc, cc, rigs)
