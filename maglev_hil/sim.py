@@ -325,9 +325,25 @@ class RigFamily:
     force_rel: np.ndarray | float = 0.0
     coil_tau_s: np.ndarray | float = 0.0
     sign_rel: np.ndarray | float = 1.0
+    #: a ramp force along +x1 growing by ramp_rel_per_s * m_model * g0 per second from
+    #: ramp_start_s on (zero before it)
+    ramp_rel_per_s: np.ndarray | float = 0.0
+    ramp_start_s: np.ndarray | float = 0.0
+    #: a sinusoidal force along +x1, sine_rel * m_model * g0 * sin(2 pi sine_hz t)
+    sine_rel: np.ndarray | float = 0.0
+    sine_hz: np.ndarray | float = 0.0
+    #: a force pulse along +x1, pulse_rel * m_model * g0 for pulse_start_s <= t < pulse_end_s
+    pulse_rel: np.ndarray | float = 0.0
+    pulse_start_s: np.ndarray | float = 0.0
+    pulse_end_s: np.ndarray | float = 0.0
+    #: the rig's own driver limits [V], applied to the command before the coil (the
+    #: controller does not know them; +-inf: none)
+    rig_u_min: np.ndarray | float = -np.inf
+    rig_u_max: np.ndarray | float = np.inf
 
     FIELDS = ("m_scale", "a_scale", "mu_scale", "gap_scale", "force_rel", "coil_tau_s",
-              "sign_rel")
+              "sign_rel", "ramp_rel_per_s", "ramp_start_s", "sine_rel", "sine_hz",
+              "pulse_rel", "pulse_start_s", "pulse_end_s", "rig_u_min", "rig_u_max")
 
     def columns(self, n: int) -> RigFamily:
         """Every field broadcast to an array of n values."""
@@ -340,13 +356,37 @@ class RigFamily:
     def constants(self, p) -> dict:  # noqa: ANN001 - plant.PlantParams
         """`plant.advance_rig`'s keyword arguments for these rigs on model p."""
         m = p.m_kg * np.asarray(self.m_scale, float)
-        return {"inv_ma": 1.0 / (m * p.a * np.asarray(self.a_scale, float)),
-                "gap0": p.gap0_m * np.asarray(self.gap_scale, float),
-                "sign": (1.0 if p.gap_sign == "paper" else -1.0)
-                * np.asarray(self.sign_rel, float),
-                "mu": p.mu * np.asarray(self.mu_scale, float), "g0": p.g0_mps2,
-                "accel": np.asarray(self.force_rel, float) * p.m_kg * p.g0_mps2 / m,
-                "tau": np.asarray(self.coil_tau_s, float)}
+        k = {"inv_ma": 1.0 / (m * p.a * np.asarray(self.a_scale, float)),
+             "gap0": p.gap0_m * np.asarray(self.gap_scale, float),
+             "sign": (1.0 if p.gap_sign == "paper" else -1.0)
+             * np.asarray(self.sign_rel, float),
+             "mu": p.mu * np.asarray(self.mu_scale, float), "g0": p.g0_mps2,
+             "accel": np.asarray(self.force_rel, float) * p.m_kg * p.g0_mps2 / m,
+             "tau": np.asarray(self.coil_tau_s, float)}
+        # the time-varying forces only where some rig has one: without, advance_rig's
+        # arithmetic is exactly what it was before they existed
+        ramp = np.asarray(self.ramp_rel_per_s, float)
+        if np.any(ramp != 0.0):
+            k["ramp"] = ramp * p.m_kg * p.g0_mps2 / m
+            k["ramp_t0"] = np.asarray(self.ramp_start_s, float)
+        sine = np.asarray(self.sine_rel, float)
+        if np.any(sine != 0.0):
+            k["sine"] = sine * p.m_kg * p.g0_mps2 / m
+            k["sine_w"] = 2.0 * np.pi * np.asarray(self.sine_hz, float)
+        pulse = np.asarray(self.pulse_rel, float)
+        if np.any(pulse != 0.0):
+            k["pulse"] = pulse * p.m_kg * p.g0_mps2 / m
+            k["pulse_t0"] = np.asarray(self.pulse_start_s, float)
+            k["pulse_t1"] = np.asarray(self.pulse_end_s, float)
+        return k
+
+    def clamp(self) -> tuple[np.ndarray, np.ndarray] | None:
+        """The rig's driver limits (lo, hi) per rig, or None where no rig has one."""
+        lo = np.asarray(self.rig_u_min, float)
+        hi = np.asarray(self.rig_u_max, float)
+        if np.all(np.isinf(lo)) and np.all(np.isinf(hi)):
+            return None
+        return lo, hi
 
     def input_gain_ratio(self, p) -> np.ndarray:  # noqa: ANN001
         """l_rig / l_model at the set point, per rig."""
@@ -399,6 +439,7 @@ def simulate_family(
     keep: int = 0,
     noise: bool = True,
     extents: tuple[tuple[float, float], ...] = (),
+    tell_applied: bool = False,
 ) -> FamilyResult:
     """N closed-loop runs vectorised with numpy, column i on rig i of `rigs` with noise seed
     seeds[i]: the controller and estimator of `cc` on the model `pc`, the disc on a rig that
@@ -412,7 +453,9 @@ def simulate_family(
     estimator still tuned to the noise it expects. `extents`: time windows (t0, t1) over
     which the true x1's min and max and its crossings of the set point are kept
     (`x1_extents`, `x1_crossings`: a limit cycle against a slow approach, for the pre-arm
-    check).
+    check). The rigs' own driver bounds (`RigFamily.rig_u_min` / `rig_u_max`) clamp the
+    command before the coil; tell_applied: the estimator and the controller are told the
+    clamped input (`PPIController.tell_applied`), as a rig that reports it would allow.
     """
     from maglev_hil.control.estimators import KalmanEstimator
     from maglev_hil.control.ppi import PPIController
@@ -436,19 +479,25 @@ def simulate_family(
         cache: dict[tuple[float, float], tuple[float, float, float]] = {}
         for pair in zip(a_std.tolist(), b_std.tolist(), strict=True):
             if pair not in cache:
-                cache[pair] = KalmanEstimator(period, p, spec.noise_std_m, pair[0], pair[1]).gain
+                cache[pair] = KalmanEstimator(
+                    period, p, spec.noise_std_m, pair[0], pair[1],
+                    bias_rate_std=est.bias_rate_std, periodic_hz=est.periodic_hz,
+                    periodic_std=cc.estimator.periodic_std).gain
         ks = np.array([cache[pair] for pair in zip(a_std.tolist(), b_std.tolist(),
                                                    strict=True)])
-        est.gain = (ks[:, 0], ks[:, 1], ks[:, 2])
+        est.gain = tuple(ks[:, j] for j in range(ks.shape[1]))
     if gains is None:
         ctrl0 = build_controller(cc, pc, period, spec.discretization)
     else:
         ctrl0 = PPIController(gains, period, p, spec.discretization,  # type: ignore[arg-type]
-                              u_min=cc.u_min, u_max=cc.u_max, bumpless=cc.bumpless)
+                              u_min=cc.u_min, u_max=cc.u_max, bumpless=cc.bumpless,
+                              anti_windup=cc.anti_windup)  # type: ignore[arg-type]
     ctrl = BatchPPI(ctrl0, m)
     feed = _feeds_bias(cc, est) and spec.feedback != "true"
     true_fb = spec.feedback == "true"
     rk = rigs.constants(p)
+    varying = "ramp" in rk or "sine" in rk or "pulse" in rk
+    clamp = rigs.clamp()
     n = _steps(spec)
     sigma = sensor.noise_std_m if given.noise_std_m is None else given.noise_std_m
     noise_m = sigma * noise_matrix(seeds, n) if noise else np.zeros((n, m))
@@ -501,7 +550,8 @@ def simulate_family(
         if true_fb:
             xh, vh = x1, x2
         u = applied_command(
-            ctrl.update(xh, vh, est.d if feed and isinstance(est, KalmanEstimator) else None),
+            ctrl.update(xh, vh, est.d if feed and isinstance(est, KalmanEstimator) else None,
+                        u if tell_applied and k else None),
             spec.command_resolution_v, p.u_min, p.u_max)
         # metrics, on the fly
         if k:
@@ -524,11 +574,17 @@ def simulate_family(
         # the coil force (9) on the rig over this period: 1/(a d^4) times the effective input
         d = rk["gap0"] + rk["sign"] * x1
         d *= d
-        f_prev = np.where(lag, ue, u) * force_k / (d * d)
+        ua = u if clamp is None else np.minimum(np.maximum(u, clamp[0]), clamp[1])
+        f_prev = np.where(lag, ue, ua) * force_k / (d * d)
         x1_prev = x1
         if keep:
             series["x1"][k], series["y"][k], series["u"][k] = x1[:keep], y[:keep], u[:keep]
-        x1, x2, ue = advance_rig(x1, x2, ue, u, period, substeps=sub, **rk)
+        if varying:
+            x1, x2, ue = advance_rig(x1, x2, ue, ua, period, substeps=sub, t=t, **rk)
+        else:
+            x1, x2, ue = advance_rig(x1, x2, ue, ua, period, substeps=sub, **rk)
+        if tell_applied:
+            u = ua
     settled = last_out < n - 1
     settle_t = np.where(settled, (last_out + 1) * period, np.nan)
     e = np.where(settled, np.where(last_out >= 0, e_settle, 0.0), np.nan)
