@@ -1,6 +1,7 @@
 """The dependencies that only some commands use, imported when those commands need them.
 
-matplotlib (report, reproduce, study's plots), Dask (study) and pycma (tune) are ordinary
+matplotlib (report, reproduce, study's plots), Dask (study), pycma (tune) and scipy
+(identify) are ordinary
 dependencies of maglev-hil, so `pip install .` brings them; they are imported late so that
 the main job never pays for them. A missing or broken one (removed by hand, a half-upgraded
 environment) is one line naming the package to install and exit status 2 (the CLI catches

@@ -11,6 +11,7 @@ from maglev_hil import exitcodes
 from maglev_hil.commands import run as run_command
 from maglev_hil.commands._common import PROG, fail, positive_float
 from maglev_hil.config import CONFIG_DIR, load_plant
+from maglev_hil.deps import require
 
 DESCRIPTION = ("Identify a rig from a recording of a closed-loop run. Fits model (10) with a "
                "first-order coil lag, a constant force and 0 or 1 sample of sensor delay to "
@@ -66,6 +67,7 @@ def companions(out: Path) -> tuple[Path, Path]:
 
 
 def main(args: argparse.Namespace) -> int:
+    require("scipy.optimize", "scipy>=1.11")  # DependencyError: one line, before any work
     if args.out is not None:
         if args.out.suffix not in (".yaml", ".yml"):
             return fail(f"--out {args.out}: expected a .yaml file")
