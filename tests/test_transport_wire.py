@@ -283,3 +283,45 @@ def test_a_latched_fault_is_cleared_on_request_and_the_rig_arms_again():
         t.close()
         ep = rig.endpoint
     assert ep.controls["clear_fault"] == 1 and ep.controls["arm"] == 2
+
+
+# -- when a frame landed -------------------------------------------------------------------------
+def _landings(frames: list[tuple[int, int]]) -> tuple[list[int], SerialTransport]:
+    """Feed frames (rig time [us], host receipt [ns]) to a serial transport's frame handler,
+    as its decoder would, armed; the landing time it estimates for each."""
+    t = SerialTransport("loop://", period_s=1e-3)
+    t._running = True
+    out = []
+    for seq, (t_us, rx_ns) in enumerate(frames):
+        t._on_frame(SensorFrame(seq & 0xFF, t_us & 0x3FFF, 0, 0, 0x5), rx_ns)
+        out.append(t._fresh_arrival_ns)
+        t._fresh = None
+    return out, t
+
+
+def test_a_rig_that_paused_is_not_taken_for_frames_that_landed_long_ago():
+    """An emulated rig pauses while its process stalls: its frames come 7 ms later against
+    its own clock from then on. Three such frames and the estimate follows; before, each
+    frame was dated 7 ms before it came for two windows of the latency estimate (400
+    frames), and the loop waited half a period for a "newer" one every cycle."""
+    base = 10_000_000_000
+    frames = [(k * 1000, base + k * MS + 50_000) for k in range(300)]
+    frames += [(k * 1000, base + k * MS + 7 * MS + 50_000) for k in range(300, 700)]
+    landed, t = _landings(frames)
+    assert all(landed[k] == frames[k][1] for k in range(300))
+    assert [frames[k][1] - landed[k] for k in (300, 301)] == [7 * MS, 7 * MS]  # late, so far
+    assert all(landed[k] == frames[k][1] for k in range(302, 700))  # the latency moved
+    assert t.stats.late_frames == 2
+
+
+def test_frames_queued_behind_a_host_stall_keep_their_landing_times():
+    """The host did not read for 10 ms: ten frames received at once, each dated when it
+    landed (its rig time plus the link's best latency), and the next ones on time again."""
+    base = 10_000_000_000
+    frames = [(k * 1000, base + k * MS + 50_000) for k in range(300)]
+    burst = base + 310 * MS + 60_000
+    frames += [(k * 1000, burst) for k in range(300, 310)]
+    frames += [(k * 1000, base + k * MS + 50_000) for k in range(310, 400)]
+    landed, _ = _landings(frames)
+    assert landed[300:310] == [base + k * MS + 50_000 for k in range(300, 310)]
+    assert all(landed[k] == frames[k][1] for k in range(310, 400))

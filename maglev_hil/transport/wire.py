@@ -91,6 +91,7 @@ PHASE_MARGIN_NS = 20_000
 _IDLE, _ARMED, _FAULTED = 0, 1, 2
 _STATE_BITS = {_IDLE: 0, _ARMED: 0x1, _FAULTED: 0x2}
 _LATE_WINDOW = 200  # frames per window of the best-latency estimate (two windows kept)
+_REBASE_FRAMES = 3  # frames in a row this late: the latency itself changed
 _FAR = 1 << 62
 _SENSOR, _REPLY, _STATUS = (int(MsgType.SENSOR_FRAME), int(MsgType.CONTROL_REPLY),
                             int(MsgType.STATUS))
@@ -159,6 +160,8 @@ class WireTransport(Transport):
         self._best_offset = _FAR  # min(rx - rig time) over this window and the last
         self._window_best = _FAR
         self._window_n = 0
+        self._behind = 0  # frames in a row that landed later than the best latency predicts
+        self._behind_rx = 0  # (each received on its own, not in one burst after a host stall)
 
     @staticmethod
     def add_wire_arguments(group: Any) -> None:
@@ -501,6 +504,18 @@ class WireTransport(Transport):
         if self._window_n >= _LATE_WINDOW:
             self._best_offset, self._window_best, self._window_n = self._window_best, _FAR, 0
         best = self._best_offset if self._best_offset < self._window_best else self._window_best
+        if offset - best > self.period_ns // 2:
+            if rx_ns - self._behind_rx > self.period_ns // 2:  # not one burst of queued frames
+                self._behind += 1
+            self._behind_rx = rx_ns
+            if self._behind >= _REBASE_FRAMES:
+                # the rig's clock moved against the host's (an emulated rig pauses while its
+                # process stalls; a link got slower): frames land this late from now on, and
+                # an old best would date each one half a period or more before it came
+                self._best_offset = self._window_best = best = offset
+                self._window_n = 0
+        else:
+            self._behind = 0
         self._fresh_arrival_ns = min(rx_ns, t_us * 1000 + best)  # when it landed
         if not self._running:
             self._fresh = SensorSample(seq & 0xFFFF, t_us, x1, x1b, status,
