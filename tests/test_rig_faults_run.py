@@ -36,15 +36,16 @@ def test_a_host_stall_trips_the_rigs_watchdog_within_5_ms(tmp_path: Path):
     assert rig["watchdog_trips"] == 1 and rig["state"] == "faulted"
     assert rig["watchdog"] == "enforce"
     log = load_log(log_path)
-    # the rig's own record: the last command before the stall answered cycle 499; the
-    # watchdog latched 5 ms of rig time after it (or after frame 500, if the machine stalled
-    # the host just before the drill began), and the coil has had 0 V from then on
+    # the rig's own record: the last command before the stall is cycle 499's, written after
+    # its sample and before cycle 500's; the watchdog latched 5 ms of rig time after it
+    # (cycle 500's sample may come late: the host can wake late for it), and the coil has
+    # had 0 V from then on
     t_ns, upper_v = log["rig_t_ns"], log["rig_upper_v"]
     state, faults = log["rig_state"], log["rig_faults"]
     trip_ns = int(round(rig["watchdog_trip_s"] * 1e9))
     cyc = log["flags"] != 2
-    t500_ns = int(round(log["t_s"][cyc][500] * 1e9))  # the sample of the stalled cycle
-    assert 3_000_000 <= trip_ns - t500_ns <= 5_000_000
+    t499_ns, t500_ns = (int(round(log["t_s"][cyc][k] * 1e9)) for k in (499, 500))
+    assert t499_ns + 5_000_000 - 1_000 <= trip_ns <= t500_ns + 5_000_000
     after = t_ns >= trip_ns
     assert after.any() and np.all(upper_v[after] == 0.0)
     assert np.all(state[after] == int(RigState.FAULTED))
