@@ -26,8 +26,8 @@ from maglev_hil.config import (
     load_plant,
     load_rig_plant,
 )
-from maglev_hil.control.prearm import check
 from maglev_hil.paper import PAPER_TABLE_II
+from maglev_hil.prearm import check
 from maglev_hil.sim import RigFamily, RunSpec, simulate, simulate_batch, simulate_family
 from maglev_hil.study import MUST_SHOW_SENSOR, draw_family
 

@@ -98,7 +98,7 @@ def recording(tmp_path_factory):
 
 def test_cli_writes_configs_the_loaders_and_the_prearm_check_accept(recording, tmp_path,
                                                                    capsys):
-    from maglev_hil.control.prearm import check
+    from maglev_hil.prearm import check
 
     r, path = recording
     out = tmp_path / "rig.yaml"

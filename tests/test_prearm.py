@@ -15,7 +15,7 @@ import pytest
 
 from maglev_hil.cli import main as cli_main
 from maglev_hil.config import CONFIG_DIR, ControllerConfig, PlantConfig, load_controller, load_plant
-from maglev_hil.control.prearm import LIMIT_CYCLE_M, PrearmError, check
+from maglev_hil.prearm import LIMIT_CYCLE_M, PrearmError, check
 
 CTRL = CONFIG_DIR / "controllers"
 PLANTS = sorted((CONFIG_DIR / "plant").glob("*.yaml"))

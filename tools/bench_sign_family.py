@@ -33,8 +33,8 @@ from maglev_hil.config import (  # noqa: E402
     load_controller,
     load_plant,
 )
-from maglev_hil.control.prearm import PrearmError, check  # noqa: E402
 from maglev_hil.families import SignRow, run_both_signs  # noqa: E402
+from maglev_hil.prearm import PrearmError, check  # noqa: E402
 from maglev_hil.sim import RigFamily, RunSpec, simulate_family  # noqa: E402
 
 CONTROLLERS = sorted(p.stem for p in (CONFIG_DIR / "controllers").glob("*.yaml"))

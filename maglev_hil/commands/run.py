@@ -262,7 +262,7 @@ def _build(args: argparse.Namespace) -> _Parts | int:
                                     noise_std_m=getattr(args, "noise_std", None))
         controller: Controller = build_controller(cc, pc, period_s=period_s,
                                                   estimator=estimator)
-        from maglev_hil.control.prearm import check as prearm_check
+        from maglev_hil.prearm import check as prearm_check
         prearm = prearm_check(cc, pc, period_s)  # PrearmError (a ValueError): one line, exit 2
         if prearm.warnings:  # slow but stable: the run goes ahead, the user is told
             more = len(prearm.warnings) - 1
