@@ -154,30 +154,34 @@ def advance_rig(x1, x2, ue, u, dt: float, *, inv_ma, gap0, sign, mu, g0, accel, 
     e_full = e_half * e_half
     ue = u + (ue - u) * lag
     g = g0 - accel
-    if ramp is not None or sine is not None or pulse is not None:
-        forces = (ramp, ramp_t0, sine, sine_w, pulse, pulse_t0, pulse_t1)
-        return _advance_rig_varying(x1, x2, ue, u, h, substeps, inv_ma, gap0, sign, mu, g,
-                                    e_half, e_full, t, forces)
-    for _ in range(substeps):
+    forces = ((ramp, ramp_t0, sine, sine_w, pulse, pulse_t0, pulse_t1)
+              if ramp is not None or sine is not None or pulse is not None else None)
+    ga = gb = gc = g  # the stages' g - extra(t'): g itself without time-varying forces
+    for i in range(substeps):
+        if forces is not None:
+            t0 = t + i * h
+            ga = g - _extra(t0, *forces)
+            gb = g - _extra(t0 + hh, *forces)
+            gc = g - _extra(t0 + h, *forces)
         du = ue - u
         c1 = (u + du) * inv_ma
         c2 = (u + du * e_half) * inv_ma
         c4 = (u + du * e_full) * inv_ma
         d = gap0 + sign * x1
         d2 = d * d
-        k1v = c1 / (d2 * d2) - g - mu * x2
+        k1v = c1 / (d2 * d2) - ga - mu * x2
         x1b, x2b = x1 + hh * x2, x2 + hh * k1v
         d = gap0 + sign * x1b
         d2 = d * d
-        k2v = c2 / (d2 * d2) - g - mu * x2b
+        k2v = c2 / (d2 * d2) - gb - mu * x2b
         x1c, x2c = x1 + hh * x2b, x2 + hh * k2v
         d = gap0 + sign * x1c
         d2 = d * d
-        k3v = c2 / (d2 * d2) - g - mu * x2c
+        k3v = c2 / (d2 * d2) - gb - mu * x2c
         x1d, x2d = x1 + h * x2c, x2 + h * k3v
         d = gap0 + sign * x1d
         d2 = d * d
-        k4v = c4 / (d2 * d2) - g - mu * x2d
+        k4v = c4 / (d2 * d2) - gc - mu * x2d
         s = h / 6.0
         x1, x2 = (x1 + s * ((x2 + x2d) + 2.0 * (x2b + x2c)),
                   x2 + s * ((k1v + k4v) + 2.0 * (k2v + k3v)))
@@ -219,41 +223,6 @@ def _extra(tt, ramp, ramp_t0, sine, sine_w, pulse, pulse_t0, pulse_t1):
     if pulse is not None:
         out = out + pulse * ((tt >= pulse_t0) & (tt < pulse_t1))
     return out
-
-
-def _advance_rig_varying(x1, x2, ue, u, h, substeps, inv_ma, gap0, sign, mu, g, e_half,
-                         e_full, t, forces):
-    """`advance_rig`'s RK4 loop with g - extra(t') at each stage's time."""
-    hh = 0.5 * h
-    for i in range(substeps):
-        t0 = t + i * h
-        ga = g - _extra(t0, *forces)
-        gb = g - _extra(t0 + hh, *forces)
-        gc = g - _extra(t0 + h, *forces)
-        du = ue - u
-        c1 = (u + du) * inv_ma
-        c2 = (u + du * e_half) * inv_ma
-        c4 = (u + du * e_full) * inv_ma
-        d = gap0 + sign * x1
-        d2 = d * d
-        k1v = c1 / (d2 * d2) - ga - mu * x2
-        x1b, x2b = x1 + hh * x2, x2 + hh * k1v
-        d = gap0 + sign * x1b
-        d2 = d * d
-        k2v = c2 / (d2 * d2) - gb - mu * x2b
-        x1c, x2c = x1 + hh * x2b, x2 + hh * k2v
-        d = gap0 + sign * x1c
-        d2 = d * d
-        k3v = c2 / (d2 * d2) - gb - mu * x2c
-        x1d, x2d = x1 + h * x2c, x2 + h * k3v
-        d = gap0 + sign * x1d
-        d2 = d * d
-        k4v = c4 / (d2 * d2) - gc - mu * x2d
-        s = h / 6.0
-        x1, x2 = (x1 + s * ((x2 + x2d) + 2.0 * (x2b + x2c)),
-                  x2 + s * ((k1v + k4v) + 2.0 * (k2v + k3v)))
-        ue = u + du * e_full
-    return x1, x2, ue
 
 
 def pow_e(v):

@@ -196,12 +196,7 @@ class PPIController:
             a1, b1, a2, b2 = sv.coefficients(x1, x2, bias)
             u, steps = sv.solve(kind, a1, b1, a2, b2, z, guess)
             raw = u
-            if sv.linear:
-                dz = t * (a2 + b2 * u + k1 * (a1 + b1 * u))
-            else:
-                x1n = a1 + b1 * u
-                w = a2 + b2 * u + k1 * copysign(abs(x1n) ** ea, x1n)
-                dz = t * copysign(abs(w) ** e2, w)
+            dz = self._dz_predicted(kind, a1, b1, a2, b2, u)
         else:
             steps = 0
             u0 = x2 + k1 * copysign(abs(x1) ** ea, x1)
@@ -215,6 +210,17 @@ class PPIController:
             freeze = saturated & (((u >= hi) & (dz < 0.0)) | ((u <= lo) & (dz > 0.0)))
             return u, kind.where(freeze, z, z + dz), saturated, steps
         return u, z + dz, saturated, steps
+
+    def _dz_predicted(self, kind: Kind, a1, b1, a2, b2, u):
+        """The implicit law's integrator increment over a period under input u, from the
+        one-period prediction x1' = a1 + b1 u, x2' = a2 + b2 u (the solver's coefficients)."""
+        ea, e1, e2, k1, k2, k3, t = self._law
+        if self.solver.linear:
+            return t * (a2 + b2 * u + k1 * (a1 + b1 * u))
+        copysign = kind.copysign
+        x1n = a1 + b1 * u
+        w = a2 + b2 * u + k1 * copysign(abs(x1n) ** ea, x1n)
+        return t * copysign(abs(w) ** e2, w)
 
     def guard(self, kind: Kind, zn, ua, above, below, run):
         """Anti-windup "applied" after a sample: (z, run). `run` counts the consecutive
@@ -238,17 +244,12 @@ class PPIController:
         `run` before it, whose output u_out was applied as ua (anti_windup "applied"; floats
         or arrays): (z, run), the law's z' at the prediction under ua, `guard`ed where ua was
         clamped (by the rig: ua != u_out; or at the controller's own bounds)."""
-        ea, e1, e2, k1, k2, k3, t = self._law
-        copysign = kind.copysign
         if self._implicit:
             a1, b1, a2, b2 = self.solver.coefficients(x1, x2, bias)
-            if self.solver.linear:
-                dz = t * (a2 + b2 * ua + k1 * (a1 + b1 * ua))
-            else:
-                x1n = a1 + b1 * ua
-                w = a2 + b2 * ua + k1 * copysign(abs(x1n) ** ea, x1n)
-                dz = t * copysign(abs(w) ** e2, w)
+            dz = self._dz_predicted(kind, a1, b1, a2, b2, ua)
         else:
+            ea, e1, e2, k1, k2, k3, t = self._law
+            copysign = kind.copysign
             u0 = x2 + k1 * copysign(abs(x1) ** ea, x1)
             dz = t * copysign(abs(u0) ** e2, u0)
         above = (ua < u_out) | (ua >= self.u_max)
