@@ -18,6 +18,7 @@ import os
 import signal
 import sys
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from types import FrameType
@@ -185,42 +186,33 @@ def _stall_before_write(transport: Any, at: int) -> None:
     transport.write = stalled_write
 
 
-class _WrappedController:
-    """A controller with a host-side injection from its `at`-th update on (drills and
-    tests: the cycle `at` when every cycle before it had a usable sample)."""
+class _PerCycleController:
+    """A controller whose k-th output passes through `change(k, u)`: a host-side injection
+    from its `at`-th update on (drills and tests: the cycle `at` when every cycle before it
+    had a usable sample), or the identification excitation added (the loop tells the
+    estimator the sum, the voltage it commanded)."""
 
-    def __init__(self, inner: Controller, kind: str, at: int) -> None:
-        self.inner, self.kind, self.at, self.k = inner, kind, at, 0
-
-    @property
-    def z(self) -> float:
-        return self.inner.z
-
-    def update(self, x1: float, x2: float) -> float:
-        u = self.inner.update(x1, x2)
-        k = self.k
-        self.k = k + 1
-        if k < self.at:
-            return u
-        return math.nan if self.kind == "controller-nan" else CONTROLLER_BLOWUP_V
-
-
-class _ExcitedController:
-    """A controller whose k-th output has the k-th excitation sample added (identification:
-    the loop tells the estimator the sum, the voltage it commanded)."""
-
-    def __init__(self, inner: Controller, excitation: Any) -> None:
-        self.inner, self.excitation, self.k = inner, excitation, 0
+    def __init__(self, inner: Controller, change: Callable[[int, float], float]) -> None:
+        self.inner, self.change, self.k = inner, change, 0
 
     @property
     def z(self) -> float:
         return self.inner.z
 
     def update(self, x1: float, x2: float) -> float:
-        u = self.inner.update(x1, x2)
         k = self.k
         self.k = k + 1
-        return u + float(self.excitation[k]) if k < len(self.excitation) else u
+        return self.change(k, self.inner.update(x1, x2))
+
+
+def _injected(kind: str, at: int) -> Callable[[int, float], float]:
+    bad = math.nan if kind == "controller-nan" else CONTROLLER_BLOWUP_V
+    return lambda k, u: u if k < at else bad
+
+
+def _excited(excitation: Any) -> Callable[[int, float], float]:
+    n = len(excitation)
+    return lambda k, u: u + float(excitation[k]) if k < n else u
 
 
 @dataclass
@@ -271,10 +263,11 @@ def _build(args: argparse.Namespace) -> _Parts | int:
                   file=sys.stderr, flush=True)
         if args.excite:
             from maglev_hil.identify import excitation
-            controller = _ExcitedController(controller, excitation(n_slots, 0, period_s))
+            controller = _PerCycleController(controller,
+                                             _excited(excitation(n_slots, 0, period_s)))
         for kind, at in host.items():
             if kind != "host-stall":
-                controller = _WrappedController(controller, kind, at)
+                controller = _PerCycleController(controller, _injected(kind, at))
         transport = transport_class(args.transport).from_args(args, period_s, pc, rig)
         if "host-stall" in host:
             _stall_before_write(transport, host["host-stall"])
