@@ -18,8 +18,8 @@ import numpy as np
 
 from maglev_hil.config import ControllerConfig, PlantConfig, SensorConfig
 from maglev_hil.sim import FamilyResult, RigFamily, RunSpec, simulate_family
-from maglev_hil.study import MUST_SHOW_BOX, MUST_SHOW_SENSOR, draw_family
-from maglev_hil.tuning import hard_corners
+from maglev_hil.study import MUST_SHOW_BOX, MUST_SHOW_SENSOR
+from maglev_hil.tuning import drawn_with_corners
 
 RIG_SIGNS = (("the model's", 1.0), ("the other", -1.0))
 
@@ -52,13 +52,6 @@ class SignRow:
                    float(np.min(div)) if div.size else float("nan"))
 
 
-def draw(n: int, seed: int, box: Mapping[str, float] = MUST_SHOW_BOX) -> dict[str, np.ndarray]:
-    """n rigs drawn in the box plus its four hardest corners: {RigFamily field: array}."""
-    fam = draw_family(n, seed, box)
-    corners = hard_corners(dict(box))
-    return {k: np.concatenate([v, corners[k]]) for k, v in fam.items()}
-
-
 def run_both_signs(pc: PlantConfig, cc: ControllerConfig, rigs_per_sign: int = 12,
                    seeds: int = 2, seed: int = 7, duration_s: float = 3.0,
                    sensor: SensorConfig = MUST_SHOW_SENSOR,
@@ -68,8 +61,8 @@ def run_both_signs(pc: PlantConfig, cc: ControllerConfig, rigs_per_sign: int = 1
     rows = []
     model = dataclasses.replace(pc, sensor=sensor)
     for i, (name, sign) in enumerate(RIG_SIGNS):
-        cols = {k: np.repeat(v, seeds) for k, v in draw(rigs_per_sign, seed + 1000 * i,
-                                                        box).items()}
+        cols = {k: np.repeat(v, seeds)
+                for k, v in drawn_with_corners(rigs_per_sign, seed + 1000 * i, box).items()}
         n = cols["m_scale"].size
         cols["sign_rel"] = np.full(n, sign)
         r = simulate_family(model, cc, RigFamily(**cols), np.arange(n) + 10_000 * i,

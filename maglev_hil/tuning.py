@@ -27,7 +27,7 @@ import dataclasses
 import math
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass
 from typing import Any
 
@@ -86,18 +86,23 @@ def hard_corners(box: dict[str, float]) -> dict[str, np.ndarray]:
     return {k: np.array([r[k] for r in rows]) for k in rows[0]}
 
 
+def drawn_with_corners(n: int, seed: int, box: Mapping[str, float]) -> dict[str, np.ndarray]:
+    """n rigs drawn in the box (`study.draw_family`) plus its four hardest corners:
+    {RigFamily field: array}."""
+    from maglev_hil.study import draw_family
+
+    fam = draw_family(n, seed, box)
+    c = hard_corners(dict(box))
+    return {k: np.concatenate([v, c[k]]) for k, v in fam.items()}
+
+
 def make_family(rigs: int, seed: int, box: dict[str, float], seeds_per_rig: int = 1,
                 duration_s: float = 3.0, signs: tuple[GapSign, ...] = ("paper", "attracting"),
                 corners: bool = True) -> TuneFamily:
     from maglev_hil.study import draw_family
 
-    out = {}
-    for i, sign in enumerate(signs):
-        fam = draw_family(rigs, seed + 1000 * i, box)
-        if corners:
-            c = hard_corners(box)
-            fam = {k: np.concatenate([v, c[k]]) for k, v in fam.items()}
-        out[sign] = fam
+    out = {sign: (drawn_with_corners if corners else draw_family)(rigs, seed + 1000 * i, box)
+           for i, sign in enumerate(signs)}
     n = rigs + (4 if corners else 0)
     return TuneFamily(out, seeds_per_rig, duration_s, (0.5 * duration_s, duration_s),
                       f"{n} rigs per gap sign ({rigs} drawn with seed {seed} in the box "

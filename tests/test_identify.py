@@ -6,6 +6,8 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -21,6 +23,9 @@ from maglev_hil.config import (
     read_yaml,
 )
 from maglev_hil.sim import RunSpec, simulate
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tools"))
+from bench_identify import passes  # noqa: E402
 
 MODEL = load_plant(DEFAULT_PLANT)
 PPI_COMMISSION = load_controller(CONFIG_DIR / "controllers" / "ppi_commission.yaml")
@@ -49,16 +54,6 @@ def run(r: PlantConfig, seed: int = 3, duration: float = DURATION_S):
     return rec
 
 
-def within_bounds(r: PlantConfig, est: identify.Identified) -> dict[str, bool]:
-    p = r.params
-    return {"sign": est.gap_sign == p.gap_sign,
-            "a": abs(est.a.value / p.a - 1.0) <= 0.05,
-            "tau": abs(est.coil_tau_s.value - r.coil_tau_s) <= 0.3e-3,
-            "delay": est.delay_samples == r.sensor.delay_samples,
-            "sigma": abs(est.noise_std_m.value / r.sensor.noise_std_m - 1.0) <= 0.10,
-            "b": abs(est.b_m.value / p.b_m - 1.0) <= 0.02}
-
-
 @pytest.mark.parametrize("case", [("attracting", 2.0e-3, 1, 5e-6), ("paper", 1.0e-3, 0, 8e-6)],
                          ids=str)
 def test_identify_recovers_a_rig(case):
@@ -66,7 +61,7 @@ def test_identify_recovers_a_rig(case):
     r = rig(*case)
     rec = run(r)
     est = identify.identify(identify.Record(rec.t, rec.y, rec.u), MODEL, mass_kg=r.params.m_kg)
-    ok = within_bounds(r, est)
+    ok = passes(r, est)  # the benchmark's bounds: the issue's must-show
     assert all(ok.values()), (ok, est)
     # the figures' own uncertainty is honest: each estimate within 4 of its deviations
     assert abs(est.a.value - r.params.a) <= 4 * est.a.std + 1e-9, est.a
