@@ -406,11 +406,14 @@ class Document:
             rig = self.rigs[kind] = _start("rig", _line([*argv, *self.resting]), self.cwd,
                                            self.env)
             return Outcome(_line(argv), 0, rig.first_line, "", time.monotonic() - t0, [rig])
+        injects = [a for a in args if "@" in a and args[args.index(a) - 1] == "--inject"]
         if ("--transport" in args and args[args.index("--transport") + 1] == "virtual"
-                and "--free-run" not in args and "--inject" not in args):
+                and "--free-run" not in args
+                and all(a.startswith("host-stall@") for a in injects)):
             # real time on the virtual rig: its disc rests, as the emulated rigs' do, so a
-            # stall of this machine cannot throw it (a drill keeps the levitating disc: its
-            # fault must come from the drill)
+            # stall of this machine cannot throw it; so does the watchdog drill's (the rig's
+            # watchdog trips at the stalled write whatever the disc does). The sensor drills
+            # keep the levitating disc: their faults need it to move
             argv = _set(argv, {"--rig-plant": self.resting[1]})
         default_port = any(a in ("serve", "spawn") for a in args)  # --rerun MODE, no port
         with (RERUN_DEFAULT_PORT if default_port else contextlib.nullcontext(),
