@@ -28,7 +28,7 @@ machine: its deadline misses, skipped slots, late and lost frames and round trip
 printed beside it, and the medians over the rounds after the runs.
 
     python tools/bench_command_resolution.py [--seeds 0,1] [--rounds 1]
-        [--controller ft_ppi_tuned] [--host-tree DIR[,DIR...]] [--json]
+        [--controller ppi_tuned] [--host-tree DIR[,DIR...]] [--json]
 """
 
 from __future__ import annotations
@@ -48,6 +48,8 @@ from typing import Any
 
 import yaml
 from tool_args import OneLineParser, positive
+
+from maglev_hil.config import DEFAULT_CONTROLLER
 
 ROOT = Path(__file__).resolve().parent.parent
 PY = sys.executable
@@ -224,8 +226,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--duration", type=positive, default=DURATION_S,
                    help="seconds per run (10: the residual is over 8-10 s; shorter runs "
                         "have none)")
-    p.add_argument("--controller", default="ft_ppi_tuned",
-                   help="a controller config, by name or path (ft_ppi_tuned)")
+    p.add_argument("--controller", default=DEFAULT_CONTROLLER.stem,
+                   help=f"a controller config, by name or path (the main job's default, "
+                        f"{DEFAULT_CONTROLLER.stem})")
     p.add_argument("--host-tree", type=_trees, default=[],
                    help="other checkouts the rig process and the host also run from")
     p.add_argument("--json", action="store_true", help="one JSON object on stdout")
