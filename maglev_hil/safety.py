@@ -65,7 +65,8 @@ from maglev_hil.config import (
     positive,
     read_yaml,
 )
-from maglev_hil.transport.base import STATUS_ARMED, SensorSample
+from maglev_hil.link.status import STATUS_ARMED
+from maglev_hil.transport.base import SensorSample
 
 SAFE_V = 0.0  # the safe command on both coils (with enable = False)
 

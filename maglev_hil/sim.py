@@ -100,7 +100,7 @@ class RunSpec:
     x0: tuple[float, float] | None = None  # None: the plant config's initial state
     substeps: int | None = None  # RK4 steps per period; None: 1 continuous, 4 sampled
     #: the step in which the link carries a command [V]: 0.0 exactly (the virtual rig), 1e-3
-    #: a wire's CoilCommand (`transport.codec.VOLTAGE_STEP_V`)
+    #: a wire's CoilCommand (`link.codec.VOLTAGE_STEP_V`)
     command_resolution_v: float = 0.0
 
     def resolved(self, pc: PlantConfig, cc: ControllerConfig) -> RunSpec:
@@ -121,7 +121,7 @@ class RunSpec:
 
 def applied_command(u, resolution_v: float, u_min: float, u_max: float):  # noqa: ANN001, ANN201
     """The voltage a rig's coil gets for the command u (a float or an array): u rounded to
-    the link's step (to the nearest, ties to even: `transport.codec.volts_to_wire` at 1e-3 V,
+    the link's step (to the nearest, ties to even: `link.codec.volts_to_wire` at 1e-3 V,
     to the bit) and clamped to [u_min, u_max]."""
     if resolution_v > 0.0:
         per = 1.0 / resolution_v

@@ -17,11 +17,11 @@ from typing import Any
 import numpy as np
 
 from maglev_hil.config import DEFAULT_PLANT, load_plant
+from maglev_hil.link.codec import RigCodec
 from maglev_hil.rig import Rig
 from maglev_hil.rig.endpoint import RigEndpoint
 from maglev_hil.rig.ports import RigPort
 from maglev_hil.rig.process import RigLoop
-from maglev_hil.transport.codec import RigCodec
 
 PY = sys.executable
 

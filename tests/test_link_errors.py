@@ -9,7 +9,7 @@ import sys
 import serial
 
 from maglev_hil import exitcodes
-from maglev_hil.transport.wire import open_failure
+from maglev_hil.link.opening import open_failure
 
 
 def cli(*args: str) -> subprocess.CompletedProcess:

@@ -555,8 +555,8 @@ def test_over_a_pty_the_estimator_is_told_the_command_as_the_wire_carries_it(pla
 
     from rig_helpers import RigThread
 
+    from maglev_hil.link.codec import volts_on_wire
     from maglev_hil.rig.ports import SerialPort
-    from maglev_hil.transport.codec import volts_on_wire
     from maglev_hil.transport.serial import SerialTransport
 
     cc = load_controller(CONFIG_DIR / "controllers" / "ppi.yaml")

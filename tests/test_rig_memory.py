@@ -21,11 +21,11 @@ import numpy as np
 import pytest
 
 from maglev_hil.config import DEFAULT_PLANT, load_plant
+from maglev_hil.link.codec import ControlReply, HostCodec, RigCodec, SensorFrame
 from maglev_hil.rig import Rig
 from maglev_hil.rig.endpoint import RigEndpoint
 from maglev_hil.rig.logwriter import LogWriter
 from maglev_hil.rig.rowring import RowRing
-from maglev_hil.transport.codec import ControlReply, HostCodec, RigCodec, SensorFrame
 
 MS = 1_000_000
 ROW = struct.Struct("<qq")

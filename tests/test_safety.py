@@ -23,6 +23,7 @@ from loop_helpers import load_log, run_json
 from firmware_protocol import CoilCommand, FieldRangeError
 from maglev_hil import exitcodes
 from maglev_hil.config import CONFIG_DIR, DEFAULT_PLANT, ConfigError, load_plant
+from maglev_hil.link.status import STATUS_ARMED, STATUS_FAULTED, STATUS_UPPER_VALID
 from maglev_hil.records import FLAG_FINAL, FLAG_FRAME
 from maglev_hil.safety import (
     DEFAULT_SAFETY,
@@ -35,12 +36,7 @@ from maglev_hil.safety import (
     check_safety_fits,
     load_safety,
 )
-from maglev_hil.transport.base import (
-    STATUS_ARMED,
-    STATUS_FAULTED,
-    STATUS_UPPER_VALID,
-    SensorSample,
-)
+from maglev_hil.transport.base import SensorSample
 
 LIMIT_V = 10.0
 SLEW_V_PER_CYCLE = 20.0  # configs/safety/default.yaml: 20000 V/s at 1 ms

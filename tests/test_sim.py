@@ -109,8 +109,8 @@ def test_applied_command_at_1_mv_is_the_codecs_encoding_to_the_bit():
     cannot drift apart unnoticed."""
     import numpy as np
 
+    from maglev_hil.link.codec import VOLTAGE_STEP_V, volts_on_wire
     from maglev_hil.sim import applied_command
-    from maglev_hil.transport.codec import VOLTAGE_STEP_V, volts_on_wire
 
     rng = np.random.default_rng(7)
     u = np.concatenate([rng.uniform(-10.0, 10.0, 20_000), rng.normal(0.0122, 1e-3, 20_000),

@@ -12,6 +12,7 @@ import pytest
 
 from firmware_protocol import Fault, RigState
 from maglev_hil.config import CONFIG_DIR, load_controller
+from maglev_hil.link.watchdog import watchdog_ms_for
 from maglev_hil.sim import RunSpec, simulate
 from maglev_hil.transport import (
     PROTOCOL_VERSION,
@@ -22,7 +23,7 @@ from maglev_hil.transport import (
     create_transport,
     make_drive,
 )
-from maglev_hil.transport.virtual import VirtualTransport, watchdog_ms_for
+from maglev_hil.transport.virtual import VirtualTransport
 
 WATCHDOG = int(Fault.WATCHDOG)
 

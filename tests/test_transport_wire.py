@@ -12,6 +12,7 @@ from rig_helpers import RigThread
 
 from firmware_protocol import CoilCommand, SensorFrame
 from firmware_protocol.legacy import _v1_crc
+from maglev_hil.link.codec import HostCodec, RigCodec
 from maglev_hil.rig.ports import CanBusPort, SerialPort
 from maglev_hil.transport import (
     TransportError,
@@ -21,7 +22,6 @@ from maglev_hil.transport import (
     transport_class,
 )
 from maglev_hil.transport.can import CanTransport
-from maglev_hil.transport.codec import HostCodec, RigCodec
 from maglev_hil.transport.serial import SerialTransport
 
 MS = 1_000_000

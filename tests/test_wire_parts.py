@@ -10,11 +10,7 @@ import pytest
 
 from firmware_protocol import POSITION_RESOLUTION_M, Opcode, Result, RigState
 from maglev_hil.config import DEFAULT_PLANT, load_plant
-from maglev_hil.rig import Rig
-from maglev_hil.rig.endpoint import RigEndpoint
-from maglev_hil.rig.linkfaults import FaultSpec, LinkFaults, parse_silent
-from maglev_hil.rig.slcan import CanFrame, SlcanChannel, parse_frame
-from maglev_hil.transport.codec import (
+from maglev_hil.link.codec import (
     BEYOND_M,
     CanFraming,
     HostCodec,
@@ -25,6 +21,10 @@ from maglev_hil.transport.codec import (
     volts_on_wire,
     volts_to_wire,
 )
+from maglev_hil.rig import Rig
+from maglev_hil.rig.endpoint import RigEndpoint
+from maglev_hil.rig.linkfaults import FaultSpec, LinkFaults, parse_silent
+from maglev_hil.rig.slcan import CanFrame, SlcanChannel, parse_frame
 
 # -- the codec adapter ---------------------------------------------------------------------
 

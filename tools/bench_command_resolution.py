@@ -144,11 +144,11 @@ def loop_told(seed: int, controller: str, rig_plant: Path, rounded: bool,
         resolve_config,
     )
     from maglev_hil.control import build_controller, build_estimator
+    from maglev_hil.link.codec import volts_on_wire
     from maglev_hil.loop import ControlLoop
     from maglev_hil.metrics import compute_metrics
     from maglev_hil.safety import SafetyConfig, Supervisor
     from maglev_hil.transport.base import DriveCommand
-    from maglev_hil.transport.codec import volts_on_wire
     from maglev_hil.transport.virtual import VirtualTransport
 
     class WireRig(VirtualTransport):

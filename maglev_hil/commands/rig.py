@@ -44,6 +44,8 @@ from maglev_hil.argtypes import (
 )
 from maglev_hil.commands._common import fail
 from maglev_hil.config import DEFAULT_PLANT, ConfigError, load_plant
+from maglev_hil.link.codec import PROTOCOL_MAJOR, PROTOCOL_MINOR, RigCodec
+from maglev_hil.link.watchdog import watchdog_ms_for
 from maglev_hil.rig import Rig, parse_injections, rig_side
 from maglev_hil.rig.endpoint import RigEndpoint
 from maglev_hil.rig.linkfaults import FaultSpec, LinkFaults, parse_silent
@@ -51,8 +53,6 @@ from maglev_hil.rig.logwriter import LogWriter
 from maglev_hil.rig.ports import CanBusPort, PortError, RigPort, SerialPort, SlcanPort
 from maglev_hil.rig.process import DEFAULT_SPIN_NS, RigLoop
 from maglev_hil.rig.rowring import RowRing
-from maglev_hil.transport.codec import PROTOCOL_MAJOR, PROTOCOL_MINOR, RigCodec
-from maglev_hil.transport.virtual import watchdog_ms_for
 
 DESCRIPTION = ("Run an emulated rig for a host to drive. The rig model behind a serial "
                "port, a pty, an emulated slcan adapter or a CAN bus, on its own 1 kHz clock "

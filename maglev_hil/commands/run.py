@@ -35,6 +35,7 @@ from maglev_hil.commands._common import (
 )
 from maglev_hil.config import ConfigError, load_controller, load_plant
 from maglev_hil.control import build_controller, build_estimator
+from maglev_hil.link.status import STATUS_FAULTED
 from maglev_hil.logging import ProgressSpec, Recorder, Sink, sink_for_path
 from maglev_hil.loop import DEFAULT_SPIN_NS, Controller, ControlLoop
 from maglev_hil.realtime import RealtimeSession, setup_realtime
@@ -54,7 +55,6 @@ from maglev_hil.transport import (
     UnknownTransportError,
     transport_class,
 )
-from maglev_hil.transport.base import STATUS_FAULTED
 
 DESCRIPTION = ("Run the 1 ms control loop against a rig (the main job). The other commands "
                "are listed below; each has its own --help.")

@@ -1,7 +1,7 @@
 """The rig's end of a wire link: what its firmware does with messages, around the rig model.
 
 `RigEndpoint` turns the host's messages into `Rig` calls and the rig's cycles into messages,
-through `transport.codec.RigCodec` (never the codec directly), with no I/O and no clock: the
+through `link.codec.RigCodec` (never the codec directly), with no I/O and no clock: the
 caller passes the rig time (int ns) and the monotonic time of each event, and sends what
 comes back.
 
@@ -41,11 +41,7 @@ from typing import Any
 
 import numpy as np
 
-from maglev_hil.rig.model import Rig
-from maglev_hil.rig.record import DEFAULT_CAPACITY
-from maglev_hil.rig.rowring import RowRing
-from maglev_hil.transport.base import LinkStats
-from maglev_hil.transport.codec import (
+from maglev_hil.link.codec import (
     CoilCommand,
     Control,
     Message,
@@ -55,6 +51,10 @@ from maglev_hil.transport.codec import (
     RigCodec,
     version_line,
 )
+from maglev_hil.link.stats import LinkStats
+from maglev_hil.rig.model import Rig
+from maglev_hil.rig.record import DEFAULT_CAPACITY
+from maglev_hil.rig.rowring import RowRing
 
 STATUS_PERIOD_NS = 100_000_000
 _OPCODES = frozenset(int(o) for o in Opcode)

@@ -34,8 +34,10 @@ import math
 from collections.abc import Mapping
 from typing import Any
 
-from firmware_protocol import WATCHDOG_DEFAULT_MS, Opcode, Result, RigState, SensorStatus
+from firmware_protocol import WATCHDOG_DEFAULT_MS, Opcode, Result, RigState
 from maglev_hil.config import PlantConfig
+from maglev_hil.link.status import STATE_BITS as _STATE_BITS
+from maglev_hil.link.status import STATUS_UPPER_VALID as _VALID
 from maglev_hil.plant import DEFAULT_SUBSTEPS, advance, advance_rig
 from maglev_hil.rig.injections import KINDS, KNOCK_X1_M, RIG_FAULT_BITS, RIG_KINDS
 from maglev_hil.rig.record import DEFAULT_CAPACITY, ROW_SIZE, RigRecord, pack_row
@@ -46,9 +48,6 @@ from maglev_hil.sensor import SimulatedSensor
 #: RK4 sub-step length for real-time intervals: four per millisecond, as the simulator uses.
 SUBSTEP_S = 0.25e-3
 
-_VALID = int(SensorStatus.UPPER_VALID)
-#: status bits of each RigState value
-_STATE_BITS = (0, int(SensorStatus.ARMED), int(SensorStatus.FAULTED))
 _ARMED = RigState.ARMED
 _NAN = math.nan
 

@@ -24,16 +24,16 @@ from typing import Any
 
 from firmware_protocol.can_mapping import CanDecoder
 from firmware_protocol.serial_mapping import StreamDecoder
-from maglev_hil.rig.linkfaults import LinkFaults
-from maglev_hil.rig.slcan import CanFrame, SlcanChannel
-from maglev_hil.transport.codec import (
+from maglev_hil.link.codec import (
     RIG_RECEIVES,
     CanFraming,
     Message,
     Reason,
     SerialFraming,
 )
-from maglev_hil.transport.wire import open_failure
+from maglev_hil.link.opening import OPEN_HINTS, open_failure
+from maglev_hil.rig.linkfaults import LinkFaults
+from maglev_hil.rig.slcan import CanFrame, SlcanChannel
 
 _READ_MAX = 4096
 
@@ -293,8 +293,6 @@ class CanBusPort(RigPort):
             cfg.setdefault("receive_own_messages", False)
             self.bus = can.Bus(**cfg)
         except Exception as exc:  # noqa: BLE001 - interfaces raise anything; one line
-            from maglev_hil.transport.can import OPEN_HINTS
-
             hint = OPEN_HINTS.get(str(config.get("interface")))
             raise PortError(f"cannot open the CAN bus: "
                             f"{open_failure(exc, str(config.get('channel')))}"

@@ -29,10 +29,10 @@ import time
 from dataclasses import dataclass, field
 from typing import Any
 
+from maglev_hil.link.codec import SensorFrame
 from maglev_hil.rig.endpoint import RigEndpoint
 from maglev_hil.rig.linkfaults import NEVER
 from maglev_hil.rig.ports import RigPort
-from maglev_hil.transport.codec import SensorFrame
 
 DEFAULT_SPIN_NS = 50_000
 _POLL_NS = 200_000  # wait step of a port without a descriptor

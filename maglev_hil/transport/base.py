@@ -17,11 +17,12 @@ from __future__ import annotations
 import math
 import time
 from abc import ABC, abstractmethod
-from array import array
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any, NamedTuple
 
-from firmware_protocol import PROTOCOL_VERSION_MAJOR, WATCHDOG_DEFAULT_MS, RigState, SensorStatus
+from firmware_protocol import PROTOCOL_VERSION_MAJOR, WATCHDOG_DEFAULT_MS, RigState
+from maglev_hil.link.stats import LinkStats
+from maglev_hil.link.status import STATUS_ARMED, STATUS_FAULTED, STATUS_UPPER_VALID
 from maglev_hil.rig_faults import fault_names
 
 #: The protocol version this host speaks; ``open()`` refuses a rig reporting another major.
@@ -44,13 +45,6 @@ class TransportClosedError(TransportError):
     """A read or write on a transport that is not open."""
 
 
-# -- status bits: the wire format's (firmware_protocol SensorFrame.status), as plain ints -------
-STATUS_ARMED = int(SensorStatus.ARMED)
-STATUS_FAULTED = int(SensorStatus.FAULTED)
-STATUS_UPPER_VALID = int(SensorStatus.UPPER_VALID)  # the sensor the controllers use (x1_m)
-STATUS_LOWER_VALID = int(SensorStatus.LOWER_VALID)
-
-
 @dataclass(slots=True)
 class SensorSample:
     """One sensor sample from the rig, already decoded.
@@ -59,8 +53,9 @@ class SensorSample:
     firmware_protocol/SPEC.md; the link statistics use it modulo 2**16);
     rig_time_us: the rig's timestamp of the sample;
     x1_m / x1b_m: the two sensor positions (the paper's controllers use x1_m only);
-    status: STATUS_* bits; fault_code: the rig's fault code when STATUS_FAULTED is set;
-    rx_ns: host monotonic time the frame was received (for the frame-age check).
+    status: STATUS_* bits (`link.status`); fault_code: the rig's fault code when
+    STATUS_FAULTED is set; rx_ns: host monotonic time the frame was received (for the
+    frame-age check).
     """
 
     seq: int
@@ -140,79 +135,6 @@ def rig_summary(**fields: Any) -> dict[str, Any]:
     if faults is not None:
         out["fault_names"] = fault_names(faults)
     return out
-
-
-#: Round-trip histogram range: 1 us bins up to this many microseconds.
-RTT_BINS_US = 20_000
-
-
-@dataclass
-class LinkStats:
-    """Counters of one link; plain ints updated in place (no allocation per frame)."""
-
-    frames_in: int = 0
-    frames_out: int = 0
-    bad_frames: dict[str, int] = field(default_factory=dict)
-    late_frames: int = 0  # frames that arrived after the read deadline they were meant for
-    missing_frames: int = 0  # reads that returned no new frame by their deadline
-    lost_frames: int = 0  # gaps in the rig's sequence counter
-    superseded_frames: int = 0  # older frames dropped because a newer one was queued
-    rtt_count: int = 0
-    rtt_sum_ns: int = 0
-    rtt_max_ns: int = 0
-    duplicated_frames: int = 0  # frames received again (same seq, or refused as a repeat)
-    stale_frames: int = 0  # frames older than one already received (reordered, delayed)
-    link_lost_frames: int = 0  # frames the rig sent that never arrived intact (seq gaps)
-    #: round trips by whole microseconds (the last bin: RTT_BINS_US and beyond), preallocated
-    rtt_hist: array = field(default_factory=lambda: array("q", bytes(8 * (RTT_BINS_US + 1))),
-                            repr=False)
-
-    def bad(self, reason: str) -> None:
-        """Count a frame rejected by the codec (CRC, length, unknown id, ...)."""
-        self.bad_frames[reason] = self.bad_frames.get(reason, 0) + 1
-
-    def add_rtt(self, rtt_ns: int) -> None:
-        """One round trip (no allocation)."""
-        self.rtt_count += 1
-        self.rtt_sum_ns += rtt_ns
-        if rtt_ns > self.rtt_max_ns:
-            self.rtt_max_ns = rtt_ns
-        us = rtt_ns // 1000
-        self.rtt_hist[us if 0 <= us < RTT_BINS_US else RTT_BINS_US] += 1
-
-    def rtt_percentile_us(self, q: float) -> float | None:
-        """The q-quantile (0..1) of the round trips, to the microsecond (upper bin edge);
-        None without round trips."""
-        n = self.rtt_count
-        if not n:
-            return None
-        rank = max(1, math.ceil(q * n))
-        seen = 0
-        for us, c in enumerate(self.rtt_hist):
-            seen += c
-            if seen >= rank:
-                return float(us + 1) if us < RTT_BINS_US else self.rtt_max_ns / 1e3
-        return self.rtt_max_ns / 1e3  # pragma: no cover - the bins hold every round trip
-
-    def to_dict(self) -> dict[str, Any]:
-        mean = self.rtt_sum_ns / self.rtt_count / 1e3 if self.rtt_count else None
-        return {
-            "frames_in": self.frames_in,
-            "frames_out": self.frames_out,
-            "bad_frames": dict(self.bad_frames),
-            "late_frames": self.late_frames,
-            "missing_frames": self.missing_frames,
-            "lost_frames": self.lost_frames,
-            "superseded_frames": self.superseded_frames,
-            "duplicated_frames": self.duplicated_frames,
-            "stale_frames": self.stale_frames,
-            "link_lost_frames": self.link_lost_frames,
-            "rtt_us": {"mean": mean,
-                       "p50": self.rtt_percentile_us(0.5),
-                       "p99": self.rtt_percentile_us(0.99),
-                       "max": self.rtt_max_ns / 1e3 if self.rtt_count else None,
-                       "n": self.rtt_count},
-        }
 
 
 @dataclass(frozen=True)

@@ -32,20 +32,12 @@ import can
 from can.util import cast_from_string, load_config
 
 from maglev_hil.argtypes import bounded_int
+from maglev_hil.link.codec import HOST_RECEIVES, CanFraming, Message
+from maglev_hil.link.opening import OPEN_HINTS, open_failure
 from maglev_hil.transport.base import LinkLostError, TransportOpenError, TransportOptions
-from maglev_hil.transport.codec import HOST_RECEIVES, CanFraming, Message
-from maglev_hil.transport.wire import WireTransport, driver_bounds, open_failure
+from maglev_hil.transport.wire import WireTransport, driver_bounds
 
 DEFAULT_NODE = 1
-#: What to do when an interface's bus cannot be opened: its own error ("[Errno 97] Address
-#: family not supported by protocol") does not say.
-OPEN_HINTS = {
-    "socketcan": "socketcan needs a Linux CAN netdevice such as can0 or vcan0, up: see `ip "
-                 "link`; without one use --interface slcan (a serial CAN adapter, or "
-                 "`maglev-hil rig --slcan-pty`) or python-can's virtual",
-    "slcan": "slcan needs the serial port of a CAN adapter as --channel, e.g. /dev/ttyACM0 "
-             "or the pty `maglev-hil rig --slcan-pty` prints",
-}
 _KWARG = re.compile(r"([_a-zA-Z][_a-zA-Z0-9]*)=(\S*)")
 
 

@@ -27,9 +27,10 @@ from typing import Any
 import serial
 
 from maglev_hil.argtypes import bounded_int
+from maglev_hil.link.codec import Message, SerialFraming
+from maglev_hil.link.opening import open_failure
 from maglev_hil.transport.base import LinkLostError, TransportOpenError, TransportOptions
-from maglev_hil.transport.codec import Message, SerialFraming
-from maglev_hil.transport.wire import WireTransport, driver_bounds, open_failure
+from maglev_hil.transport.wire import WireTransport, driver_bounds
 
 #: SPEC §4: 921 600 baud carries 1 kHz with room (13.5 % load); the recommended rate.
 DEFAULT_BAUD = 921_600

@@ -41,11 +41,12 @@ import math
 import time
 from typing import Any
 
-from firmware_protocol import PROTOCOL_VERSION_MINOR, WATCHDOG_DEFAULT_MS, Result, RigState
+from firmware_protocol import PROTOCOL_VERSION_MINOR, Result, RigState
 from firmware_protocol.messages import WATCHDOG_MAX_MS, WATCHDOG_MIN_MS
 from maglev_hil import rig_faults
 from maglev_hil.argtypes import bounded_int, config_file, config_help, non_negative_float
 from maglev_hil.config import PlantConfig, load_rig_plant
+from maglev_hil.link.watchdog import watchdog_ms_for
 from maglev_hil.plant import DEFAULT_SUBSTEPS
 from maglev_hil.rig import Rig, parse_injections
 from maglev_hil.rig.record import DEFAULT_CAPACITY
@@ -68,11 +69,6 @@ RECORD_MARGIN_ROWS = 1 << 14
 
 #: What the virtual rig's watchdog does past its timeout (module docstring).
 WATCHDOG_MODES = ("observe", "enforce")
-
-
-def watchdog_ms_for(period_s: float) -> int:
-    """The rig's watchdog for a frame period: the default 5 ms, or two periods if longer."""
-    return min(WATCHDOG_MAX_MS, max(WATCHDOG_DEFAULT_MS, math.ceil(2e3 * period_s - 1e-9)))
 
 
 class VirtualTransport(Transport):

@@ -1,6 +1,6 @@
 """What every wire transport shares: the handshake, arming and the session, sequence and
 timestamp unwrapping, the position zero and volts to wire units (both through
-`transport.codec`), and the link statistics. A backend (serial, CAN) only moves messages: it
+`link.codec`), and the link statistics. A backend (serial, CAN) only moves messages: it
 overrides `_link_open`, `_link_close`, `_link_send` and `_link_poll` (python-can's `BusABC`
 is the model: a few underscored hooks under a public interface that owns the state).
 
@@ -39,8 +39,6 @@ page 4: the rig restarted) restarts the unwrapping.
 from __future__ import annotations
 
 import contextlib
-import os
-import re
 import time
 from abc import abstractmethod
 from collections import Counter
@@ -48,16 +46,7 @@ from typing import Any
 
 from maglev_hil import rig_faults
 from maglev_hil.argtypes import bounded_int
-from maglev_hil.transport.base import (
-    DriveCommand,
-    RigInfo,
-    SensorSample,
-    Transport,
-    TransportError,
-    TransportOpenError,
-    rig_summary,
-)
-from maglev_hil.transport.codec import (
+from maglev_hil.link.codec import (
     VOLTAGE_STEP_V,
     WATCHDOG_MAX_MS,
     WATCHDOG_MIN_MS,
@@ -77,7 +66,20 @@ from maglev_hil.transport.codec import (
     version_line,
     volts_on_wire,
 )
-from maglev_hil.transport.virtual import watchdog_ms_for
+from maglev_hil.link.status import STATE_ARMED as _ARMED
+from maglev_hil.link.status import STATE_FAULTED as _FAULTED
+from maglev_hil.link.status import STATE_IDLE as _IDLE
+from maglev_hil.link.status import STATUS_FAULTED, bits_of_state
+from maglev_hil.link.watchdog import watchdog_ms_for
+from maglev_hil.transport.base import (
+    DriveCommand,
+    RigInfo,
+    SensorSample,
+    Transport,
+    TransportError,
+    TransportOpenError,
+    rig_summary,
+)
 
 #: SPEC §5, host: a Control request is retried after 20 ms without a reply, 3 tries in all.
 CONTROL_TIMEOUT_S = 0.020
@@ -87,9 +89,6 @@ ARMED_FRAME_WAIT_S = 0.050
 #: Frames whose arrival times place the loop's deadlines, and the margin after them.
 PHASE_FRAMES = 16
 PHASE_MARGIN_NS = 20_000
-#: The rig's state as ControlReply / Status carry it (firmware_protocol.RigState).
-_IDLE, _ARMED, _FAULTED = 0, 1, 2
-_STATE_BITS = {_IDLE: 0, _ARMED: 0x1, _FAULTED: 0x2}
 _LATE_WINDOW = 200  # frames per window of the best-latency estimate (two windows kept)
 _REBASE_FRAMES = 3  # frames in a row this late: the latency itself changed
 _FAR = 1 << 62
@@ -231,7 +230,7 @@ class WireTransport(Transport):
             raise TransportOpenError(f"{self.where}: {exc}") from None
         except ProtocolError as exc:
             raise TransportOpenError(f"{self.where}: handshake failed: {exc}") from None
-        state_bits = _STATE_BITS.get(reply.state, 0)
+        state_bits = bits_of_state(reply.state)
         return RigInfo(self.rig_version[0],
                        f"{self.where}, protocol {version_line(*self.rig_version)}",
                        state_bits, reply.faults)
@@ -519,14 +518,14 @@ class WireTransport(Transport):
         self._fresh_arrival_ns = min(rx_ns, t_us * 1000 + best)  # when it landed
         if not self._running:
             self._fresh = SensorSample(seq & 0xFFFF, t_us, x1, x1b, status,
-                                       self.rig_faults if status & 0x2 else 0, rx_ns)
+                                       self.rig_faults if status & STATUS_FAULTED else 0, rx_ns)
             return
         st.link_lost_frames = self._clock.lost - self._lost0
         if offset - best > self.period_ns // 2:  # late: behind what the best latency predicts
             st.late_frames += 1
         if self._fresh is not None:
             st.superseded_frames += 1
-        faults = self.rig_faults if status & 0x2 else 0
+        faults = self.rig_faults if status & STATUS_FAULTED else 0
         self._fresh = SensorSample(seq & 0xFFFF, t_us, x1, x1b, status, faults, rx_ns)
 
     def rig_report(self) -> dict[str, Any]:
@@ -541,21 +540,3 @@ class WireTransport(Transport):
                          else st.get("watchdog_ms")),
             watchdog="enforce", watchdog_trips=st.get("watchdog_trips"),
             missed_commands=st.get("missed_commands"), status=dict(st))
-
-
-def open_failure(exc: BaseException, port: str) -> str:
-    """Why a port or bus did not open, for a line that names it already: pyserial (also
-    under python-can's slcan) repeats the port and the errno ("[Errno 2] could not open
-    port P: [Errno 2] No such file or directory: 'P'"), which the line would show thrice."""
-    errno = getattr(exc, "errno", None)
-    text = " ".join(str(exc).split()) or type(exc).__name__
-    if isinstance(errno, int) and errno > 0:
-        reason = os.strerror(errno)
-        if "exclusively lock" in text:
-            return f"another process holds its exclusive lock ({reason})"
-        return reason
-    prefix, errno_text = f"could not open port {port}: ".lower(), re.compile(r"^\[Errno \d+\] ")
-    text = errno_text.sub("", text)
-    if text.lower().startswith(prefix):
-        text = errno_text.sub("", text[len(prefix):])
-    return text.removesuffix(f": '{port}'")
