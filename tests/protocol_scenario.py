@@ -10,12 +10,12 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import firmware_protocol as fp
+from maglev_hil.link.status import STATE_BITS, STATUS_LOWER_VALID, STATUS_UPPER_VALID
 from maglev_hil.rig.state import RigStateMachine
 
 _CONTROL_EVENTS = {"version": fp.Opcode.GET_VERSION, "arm": fp.Opcode.ARM,
                    "disarm": fp.Opcode.DISARM, "estop": fp.Opcode.ESTOP,
                    "clear": fp.Opcode.CLEAR_FAULT, "watchdog": fp.Opcode.SET_WATCHDOG}
-_STATE_BITS = {fp.RigState.IDLE: 0, fp.RigState.ARMED: 1, fp.RigState.FAULTED: 2}
 
 
 @dataclass
@@ -105,7 +105,8 @@ def run(path: Path) -> Result:
         elif st.event == "frame":
             upv, lov = _num(a, "upv", 1), _num(a, "lov", 1)
             seq = sm.frame(t)
-            status = _STATE_BITS[sm.state] | (4 if upv else 0) | (8 if lov else 0)
+            status = (STATE_BITS[sm.state] | (STATUS_UPPER_VALID if upv else 0)
+                      | (STATUS_LOWER_VALID if lov else 0))
             f = fp.SensorFrame(seq, (t // 1000) & (fp.TIMESTAMP_WRAP_US - 1), _num(a, "up", 0),
                                _num(a, "lo", 0), status)
             fp.encode_can(f, node)  # a frame the rig could send

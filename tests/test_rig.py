@@ -11,6 +11,7 @@ import protocol_scenario
 import pytest
 
 from firmware_protocol import PROTOCOL_VERSION_MAJOR, Fault, Opcode, Result, RigState
+from maglev_hil.link.status import STATUS_ARMED, STATUS_FAULTED
 from maglev_hil.plant import advance
 from maglev_hil.rig import (
     HOST_KINDS,
@@ -241,7 +242,7 @@ def test_watchdog_cuts_the_coil_at_its_instant_record_and_trajectory(plant_cfg):
         f = rig.sample(k * MS)
     trip = 15 * MS + 300_000
     assert rig.sm.trip_ns == trip and f.fault_code == WATCHDOG
-    assert f.status & 0x2 and not f.status & 0x1  # FAULTED, not ARMED
+    assert f.status & STATUS_FAULTED and not f.status & STATUS_ARMED
     r = _rows(rig)
     assert np.array_equal(r["frame"], np.arange(31))  # one row per frame, no stalls here
     before, after = r["t_ns"] < trip, r["t_ns"] >= trip
@@ -303,7 +304,7 @@ def test_a_latched_fault_needs_clear_fault_then_arm(plant_cfg):
     assert not rig.command(0.4, 0.0, True, 7 * MS) and rig.u == 0.0  # IDLE: 0 V
     assert rig.arm(7 * MS) is OK
     assert rig.command(0.4, 0.0, True, 7 * MS) and rig.u == 0.4
-    assert rig.sample(8 * MS).status & 0x1
+    assert rig.sample(8 * MS).status & STATUS_ARMED
 
 
 @pytest.mark.parametrize("event", ["disarm", "estop"])
@@ -416,7 +417,8 @@ def _run(plant_cfg, inject: dict[str, int] | None, n: int = 40, u: float = 0.3):
 def test_rig_disarm_gives_not_armed_frames_and_0_v(plant_cfg):
     rig, out = _run(plant_cfg, {"rig-disarm": 20})
     status = [f[2] for f, _ in out]
-    assert all(s & 0x1 for s in status[:20]) and not any(s & 0x3 for s in status[20:])
+    assert all(s & STATUS_ARMED for s in status[:20])
+    assert not any(s & (STATUS_ARMED | STATUS_FAULTED) for s in status[20:])
     r = _rows(rig)
     assert np.all(r["upper_v"][1:20] == 0.3) and np.all(r["upper_v"][20:] == 0.0)
     assert np.all(r["state"][20:] == IDLE)
@@ -429,7 +431,7 @@ def test_old_injections_behave_as_before(plant_cfg):
     # sensor-nan: NaN, valid bit clear, the rig goes on driving (the host decides)
     _, out = _run(plant_cfg, {"sensor-nan": 10})
     assert out[:10] == ref[:10]
-    assert all(math.isnan(f[1]) and f[2] == 0x1 for f, _ in out[10:])  # armed, not valid
+    assert all(math.isnan(f[1]) and f[2] == STATUS_ARMED for f, _ in out[10:])  # armed, not valid
     assert [t for _, t in out] == [t for _, t in ref]
     # stuck: the frame-10 reading repeats, the plant is untouched
     _, out = _run(plant_cfg, {"stuck": 10})
@@ -439,9 +441,10 @@ def test_old_injections_behave_as_before(plant_cfg):
     _, out = _run(plant_cfg, {"silence": 10})
     assert all(f is None for f, _ in out[10:]) and out[:10] == ref[:10]
     assert [t for _, t in out] == [t for _, t in ref]
-    # rig-fault: FAULTED with code 0x10 from frame 10, 0 V
+    # rig-fault: FAULTED with code BAD_STREAM from frame 10, 0 V
     rig, out = _run(plant_cfg, {"rig-fault": 10})
-    assert all(f[2] & 0x2 and f[3] == 0x10 for f, _ in out[10:]) and out[:10] == ref[:10]
+    assert all(f[2] & STATUS_FAULTED and f[3] == Fault.BAD_STREAM for f, _ in out[10:])
+    assert out[:10] == ref[:10]
     assert np.all(_rows(rig)["upper_v"][10:] == 0.0)
     # knock: the disc at +15 mm and at rest at frame 10, read there
     rig, out = _run(plant_cfg, {"knock": 10})

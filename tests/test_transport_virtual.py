@@ -12,6 +12,7 @@ import pytest
 
 from firmware_protocol import Fault, RigState
 from maglev_hil.config import CONFIG_DIR, load_controller
+from maglev_hil.link.status import STATUS_UPPER_VALID
 from maglev_hil.link.watchdog import watchdog_ms_for
 from maglev_hil.sim import RunSpec, simulate
 from maglev_hil.transport import (
@@ -137,7 +138,7 @@ def test_injected_nan_and_rig_fault(plant_cfg):
         f1 = t.read(0)
         assert math.isnan(f1.x1_m) and not f1.sensor_valid and not f1.faulted
         f2 = t.read(0)
-        assert f2.faulted and f2.fault_code == 0x10
+        assert f2.faulted and f2.fault_code == Fault.BAD_STREAM
         with pytest.raises(TransportError, match="fault"):
             t.arm()
 
@@ -183,7 +184,7 @@ def test_the_support_is_never_above_the_set_point(plant_cfg):
 
 def test_frames_carry_the_rigs_state_and_the_rig_is_exposed(plant_cfg):
     with _virtual(plant_cfg, free_run=True) as t:
-        assert t.info.status == 0x4 and t.rig.sm.connected  # valid, not armed
+        assert t.info.status == STATUS_UPPER_VALID and t.rig.sm.connected  # valid, not armed
         t.arm()
         f = t.read(0)
         t.write(make_drive(f.seq, 0.2))

@@ -10,9 +10,10 @@ import time
 import pytest
 from rig_helpers import RigThread
 
-from firmware_protocol import CoilCommand, SensorFrame
+from firmware_protocol import CoilCommand, Fault, SensorFrame
 from firmware_protocol.legacy import _v1_crc
 from maglev_hil.link.codec import HostCodec, RigCodec
+from maglev_hil.link.status import STATUS_FAULTED
 from maglev_hil.rig.ports import CanBusPort, SerialPort
 from maglev_hil.transport import (
     TransportError,
@@ -273,7 +274,7 @@ def test_a_latched_fault_is_cleared_on_request_and_the_rig_arms_again():
         while rig.rig.frames <= 5:  # the rig latches its fault at its 5th frame
             time.sleep(0.005)
         info = t.open()
-        assert info.status & 0x2 and info.fault_code == 0x10
+        assert info.status & STATUS_FAULTED and info.fault_code == Fault.BAD_STREAM
         with pytest.raises(TransportError, match="faulted.*bad stream"):
             t.arm()
         t.clear_fault()

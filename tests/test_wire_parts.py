@@ -21,6 +21,7 @@ from maglev_hil.link.codec import (
     volts_on_wire,
     volts_to_wire,
 )
+from maglev_hil.link.status import STATUS_ARMED, STATUS_LOWER_VALID, STATUS_UPPER_VALID
 from maglev_hil.rig import Rig
 from maglev_hil.rig.endpoint import RigEndpoint
 from maglev_hil.rig.linkfaults import FaultSpec, LinkFaults, parse_silent
@@ -31,28 +32,28 @@ from maglev_hil.rig.slcan import CanFrame, SlcanChannel, parse_frame
 
 @pytest.mark.parametrize("x1", [-5e-3, 0.0, 1e-6, 9.999e-3, -0.025, 0.0301])
 def test_a_reading_crosses_the_wire_to_the_2um_grid(x1):
-    f = RigCodec.sensor_frame(7, 1234, x1, 0x4 | 0x1)
+    f = RigCodec.sensor_frame(7, 1234, x1, STATUS_UPPER_VALID | STATUS_ARMED)
     seq, ts, y, yb, status = HostCodec.sample(f)
-    assert (seq, ts) == (7, 1234) and status & 0x4 and status & 0x1
+    assert (seq, ts) == (7, 1234) and status & STATUS_UPPER_VALID and status & STATUS_ARMED
     assert abs(y - x1) <= POSITION_RESOLUTION_M / 2 + 1e-12
-    assert math.isnan(yb) and not status & 0x8
+    assert math.isnan(yb) and not status & STATUS_LOWER_VALID
     assert position_from_wire(f.upper_pos) == y
 
 
 @pytest.mark.parametrize("x1, expect", [(0.5, BEYOND_M), (-0.04, -BEYOND_M),
                                         (math.inf, BEYOND_M)])
 def test_a_reading_out_of_range_arrives_as_out_of_range_not_invalid(x1, expect):
-    f = RigCodec.sensor_frame(1, 0, x1, 0x4)
-    assert not f.status & 0x4  # saturated on the wire, valid bit clear
+    f = RigCodec.sensor_frame(1, 0, x1, STATUS_UPPER_VALID)
+    assert not f.status & STATUS_UPPER_VALID  # saturated on the wire, valid bit clear
     _, _, y, _, status = HostCodec.sample(f)
-    assert y == expect and status & 0x4  # the supervisor sees a range fault
+    assert y == expect and status & STATUS_UPPER_VALID  # the supervisor sees a range fault
     assert BEYOND_M > 0.0327
 
 
 def test_an_invalid_reading_stays_invalid():
-    f = RigCodec.sensor_frame(1, 0, math.nan, 0x4)
+    f = RigCodec.sensor_frame(1, 0, math.nan, STATUS_UPPER_VALID)
     _, _, y, _, status = HostCodec.sample(f)
-    assert not status & 0x4 and math.isfinite(y)
+    assert not status & STATUS_UPPER_VALID and math.isfinite(y)
 
 
 @pytest.mark.parametrize("v", [math.nan, 40.0, -33.0, 1e300])

@@ -41,6 +41,7 @@ from typing import Any
 
 import numpy as np
 
+from firmware_protocol import STATUS_PERIOD_MS
 from maglev_hil.link.codec import (
     CoilCommand,
     Control,
@@ -56,7 +57,7 @@ from maglev_hil.rig.model import Rig
 from maglev_hil.rig.record import DEFAULT_CAPACITY
 from maglev_hil.rig.rowring import RowRing
 
-STATUS_PERIOD_NS = 100_000_000
+STATUS_PERIOD_NS = STATUS_PERIOD_MS * 1_000_000
 _OPCODES = frozenset(int(o) for o in Opcode)
 _NO_SEND = -1
 

@@ -13,10 +13,12 @@ from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
 from typing import Literal
 
+from firmware_protocol import Fault
+
 Side = Literal["rig", "host"]
 
-#: rig-fault: the fault bits the rig latches.
-RIG_FAULT_BITS = 0x10
+#: rig-fault: the fault bits the rig latches (a bad stream: SPEC §5).
+RIG_FAULT_BITS = int(Fault.BAD_STREAM)
 #: knock: where the disc is knocked to [m].
 KNOCK_X1_M = 0.015
 #: host-stall: how long the host sleeps in that cycle [s].
