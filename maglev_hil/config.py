@@ -105,8 +105,23 @@ _LOADER_BASES: tuple[type[Any], ...] = ((Composer, yaml.CSafeLoader) if yaml.__w
                                         else (yaml.SafeLoader,))
 
 
+# YAML 1.1's int and float patterns without their base-60 forms: YAML 1.2 reads `1:30` as
+# the string it looks like, 1.1 as 90 (a mass typed as a time must not become 90 kg)
+_INT_12 = re.compile(r"^(?:[-+]?0b[0-1_]+|[-+]?0[0-7_]+|[-+]?(?:0|[1-9][0-9_]*)"
+                     r"|[-+]?0x[0-9a-fA-F_]+)$")
+_FLOAT_12 = re.compile(r"^(?:[-+]?(?:[0-9][0-9_]*)\.[0-9_]*(?:[eE][-+][0-9]+)?"
+                       r"|\.[0-9][0-9_]*(?:[eE][-+][0-9]+)?|[-+]?\.(?:inf|Inf|INF)"
+                       r"|\.(?:nan|NaN|NAN))$")
+
+
 class _BoundedLoader(*_LOADER_BASES):  # type: ignore[misc]
-    """yaml's safe loader, composing under the bounds of this module's docstring."""
+    """yaml's safe loader, composing under the bounds of this module's docstring, with the
+    1.2-style number resolvers (no sexagesimal `1:30`); every other resolver is yaml's."""
+
+    yaml_implicit_resolvers = {
+        first: [(tag, _INT_12 if tag == _TAG_INT else _FLOAT_12 if tag == _TAG_FLOAT else rx)
+                for tag, rx in resolvers]
+        for first, resolvers in _LOADER_BASES[-1].yaml_implicit_resolvers.items()}
 
     def __init__(self, stream: str) -> None:
         _LOADER_BASES[-1].__init__(self, stream)
@@ -260,6 +275,21 @@ def one_of(*choices: str) -> Check:
     return check
 
 
+def in_range(lo: float, hi: float, unit: str = "", *, open_lo: bool = False) -> Check:
+    """A check that a number lies in [lo, hi] (or (lo, hi] with open_lo): the physically
+    meaningful range of a key, stated once here and in the message ("must be in [lo, hi] unit").
+    None passes (an optional key left unset)."""
+    span = f"{'(' if open_lo else '['}{lo:g}, {hi:g}]{' ' + unit if unit else ''}"
+
+    def check(v: float | None) -> str | None:
+        if v is None or (lo < v <= hi if open_lo else lo <= v <= hi):
+            return None
+        return f"must be in {span}"
+
+    check.span = span  # type: ignore[attr-defined]  # the range as the messages state it
+    return check
+
+
 def _fraction(v: float | None) -> str | None:
     return None if v is None or 0.0 <= v < 1.0 else "must be in [0, 1)"
 
@@ -317,24 +347,32 @@ def _validate(data: Any, schema: Schema, where: str, path: str = "") -> dict[str
 
 
 # -- plant -------------------------------------------------------------------------------------
+#: Every number has the range a maglev rig can physically have (wide: a lab disc of a few
+#: grams to a tonne, drivers to 1 kV), so that a typo or a hostile value is refused here, with
+#: the range in the message, instead of costing a traceback or minutes downstream (the
+#: estimator's Riccati solve, the pre-arm simulation). Cross-key checks follow in _plant_from.
+VOLTS = in_range(-1000.0, 1000.0, "V")
 PLANT_SCHEMA: Schema = {
     "model": {
-        "m_kg": (float, positive, REQUIRED),
-        "mu": (float, non_negative, REQUIRED),
-        "g0_mps2": (float, positive, REQUIRED),
-        "a": (float, positive, REQUIRED),
-        "b_m": (float, positive, REQUIRED),
+        "m_kg": (float, in_range(1e-3, 1e3, "kg"), REQUIRED),
+        "mu": (float, in_range(0.0, 1e4, "1/s"), REQUIRED),
+        "g0_mps2": (float, in_range(0.1, 100.0, "m/s^2"), REQUIRED),
+        "a": (float, in_range(1e-3, 1e12, "V/(N m^4)"), REQUIRED),
+        "b_m": (float, in_range(0.0, 10.0, "m", open_lo=True), REQUIRED),
         "gap_sign": (str, one_of("paper", "attracting"), "paper"),
     },
-    "xi_star_m": (float, positive, REQUIRED),
-    "input": {"u_min": (float, None, -10.0), "u_max": (float, None, 10.0)},
-    "initial_state": {"x1_m": (float, None, -5.0e-3), "x2_mps": (float, None, 0.0)},
+    "xi_star_m": (float, in_range(0.0, 10.0, "m", open_lo=True), REQUIRED),
+    "input": {"u_min": (float, VOLTS, -10.0), "u_max": (float, VOLTS, 10.0)},
+    # inside the envelope (below): its ranges bound these
+    "initial_state": {"x1_m": (float, in_range(-1.0, 1.0, "m"), -5.0e-3),
+                      "x2_mps": (float, in_range(-100.0, 100.0, "m/s"), 0.0)},
     "sensor": {
-        "noise_std_m": (float, non_negative, 4.32e-6),
-        "quantization_m": (float, non_negative, 0.0),
+        "noise_std_m": (float, in_range(0.0, 1e-2, "m"), 4.32e-6),
+        "quantization_m": (float, in_range(0.0, 1e-3, "m"), 0.0),
         "delay_samples": (int, lambda v: None if v in (0, 1) else "must be 0 or 1", 0),
     },
-    "envelope": {"x1_m": (float, positive, 0.01), "x2_mps": (float, positive, 5.0)},
+    "envelope": {"x1_m": (float, in_range(0.0, 1.0, "m", open_lo=True), 0.01),
+                 "x2_mps": (float, in_range(0.0, 100.0, "m/s", open_lo=True), 5.0)},
 }
 
 
@@ -373,8 +411,9 @@ class PlantConfig:
 #: A rig file (`--rig-plant`): the plant schema plus the coil lag and a constant force.
 RIG_SCHEMA: Schema = {
     **PLANT_SCHEMA,
-    "coil": {"tau_s": (float, non_negative, 0.0)},
-    "disturbance": {"force_n": (float, None, 0.0)},
+    "coil": {"tau_s": (float, in_range(0.0, 1.0, "s"), 0.0)},
+    # |force_n| < 10 m g0 as well (load_rig_plant)
+    "disturbance": {"force_n": (float, in_range(-1e5, 1e5, "N"), 0.0)},
 }
 
 
@@ -389,10 +428,8 @@ def load_rig_plant(path: str | Path) -> PlantConfig:
     if abs(force) >= 10.0 * pc.params.m_kg * pc.params.g0_mps2:
         raise ConfigError(f"{where}: disturbance.force_n: must be smaller than 10 m*g0 = "
                           f"{10.0 * pc.params.m_kg * pc.params.g0_mps2:.4g} N, got {force}")
-    tau = d["coil"]["tau_s"]
-    if tau > 1.0:
-        raise ConfigError(f"{where}: coil.tau_s: must be <= 1 s, got {tau}")
-    return PlantConfig(pc.params, pc.x0, pc.sensor, pc.envelope, where, tau, force)
+    return PlantConfig(pc.params, pc.x0, pc.sensor, pc.envelope, where, d["coil"]["tau_s"],
+                       force)
 
 
 def load_plant(path: str | Path) -> PlantConfig:
@@ -448,28 +485,32 @@ class Gains:
 
 
 # -- controller --------------------------------------------------------------------------------
+GAIN = in_range(0.0, 1e6, open_lo=True)  # k1, k2, k3 (the tune box: 0.2 .. 2000)
+NOISE_DENSITY = in_range(1e-9, 1e4)  # a Kalman process noise per sample (tune: 1e-4 .. 50)
 CONTROLLER_SCHEMA: Schema = {
     "name": (str, None, REQUIRED),
     "law": (str, one_of("ppi", "ft_ppi"), REQUIRED),
     "gains": {
-        "k1": (float, positive, REQUIRED),
-        "k2": (float, positive, REQUIRED),
-        "k3": (float, positive, REQUIRED),
+        "k1": (float, GAIN, REQUIRED),
+        "k2": (float, GAIN, REQUIRED),
+        "k3": (float, GAIN, REQUIRED),
     },
     "alpha": (float, _alpha, None),
-    "period_s": (float, positive, 1e-3),
+    # the main job's loop runs at this period unless --rate-hz says otherwise
+    "period_s": (float, in_range(1e-5, 1.0, "s"), 1e-3),
     "discretization": (str, one_of("explicit", "implicit"), "implicit"),
     "bumpless": (bool, None, False),
     # "applied": the integrator integrates the law at the applied input, its term held within
     # a clamp; "conditional": frozen while saturated (before issue 15); control/ppi.py
     "anti_windup": (str, one_of("applied", "conditional"), "applied"),
-    "output": {"u_min": ((float, type(None)), None, None),
-               "u_max": ((float, type(None)), None, None)},
+    "output": {"u_min": ((float, type(None)), VOLTS, None),
+               "u_max": ((float, type(None)), VOLTS, None)},
     "estimator": {
         "kind": (str, one_of("dirty", "kalman"), "kalman"),
-        "tau_s": (float, non_negative, 0.003),
-        "accel_std": (float, positive, 0.05),
-        "bias_std": (float, non_negative, 0.01),
+        "tau_s": (float, in_range(0.0, 1.0, "s"), 0.003),
+        "accel_std": (float, NOISE_DENSITY, 0.05),
+        # > 0: a bias that no noise moves is never learnt (its gain only tends to 0)
+        "bias_std": (float, NOISE_DENSITY, 0.01),
         # the estimated acceleration bias is fed into the controller's one-period prediction
         # (zero steady-state error under model mismatch; docs/control-study.md)
         "feed_bias": (bool, None, False),
@@ -478,10 +519,11 @@ CONTROLLER_SCHEMA: Schema = {
         # m/s^3 per sample; removes the offset of a force that grows at a constant rate;
         # docs/control-study.md, "Disturbances that are not constant")
         "bias_model": (str, one_of("constant", "ramp"), "constant"),
-        "bias_rate_std": (float, positive, 0.01),
-        # a resonator at a known frequency of a periodic force (0: none), its process noise
-        "periodic_hz": (float, non_negative, 0.0),
-        "periodic_std": (float, positive, 1e-3),
+        "bias_rate_std": (float, NOISE_DENSITY, 0.01),
+        # a resonator at a known frequency of a periodic force (0: none), its process noise;
+        # below the Nyquist frequency of period_s as well (load_controller)
+        "periodic_hz": (float, in_range(0.0, 1e5, "Hz"), 0.0),
+        "periodic_std": (float, NOISE_DENSITY, 1e-3),
     },
     # the rig family the config is meant to hold on (relative to the --plant model): the
     # pre-arm check simulates its edges too; every key optional
@@ -502,9 +544,9 @@ CONTROLLER_SCHEMA: Schema = {
         "command": ((str, type(None)), None, None),
         "family": ((str, type(None)), None, None),
         "cost": ((str, type(None)), None, None),
-        "evaluations": ((int, type(None)), None, None),
-        "seed": ((int, type(None)), None, None),
-        "best_cost": ((float, type(None)), None, None),
+        "evaluations": ((int, type(None)), in_range(0, 1e9), None),
+        "seed": ((int, type(None)), in_range(0, 2**64 - 1), None),
+        "best_cost": ((float, type(None)), in_range(0.0, 1e12), None),
         "result": ((str, type(None)), None, None),
     },
 }

@@ -61,8 +61,7 @@ from maglev_hil.config import (
     PlantConfig,
     Schema,
     _validate,
-    non_negative,
-    positive,
+    in_range,
     read_yaml,
 )
 from maglev_hil.transport.base import STATUS_ARMED, SensorSample
@@ -132,20 +131,23 @@ class SafetyConfig:
     source: str = "<defaults>"
 
 
+#: Each limit's physically meaningful range (`config.in_range`; the message states it): a
+#: limit outside it is a typo or turns its check off (stuck_tolerance_m 1e300), never a plan.
+#: check_safety_fits then fits them to the plant, the wire and the rig's watchdog.
 SAFETY_SCHEMA: Schema = {
     "voltage": {
-        "min_v": (float, None, -10.0),
-        "max_v": (float, None, 10.0),
-        "slew_v_per_s": (float, positive, 20000.0),
+        "min_v": (float, in_range(-1000.0, 1000.0, "V"), -10.0),
+        "max_v": (float, in_range(-1000.0, 1000.0, "V"), 10.0),
+        "slew_v_per_s": (float, in_range(1.0, 1e9, "V/s"), 20000.0),
     },
-    "position": {"x1_max_m": (float, positive, 0.01)},
+    "position": {"x1_max_m": (float, in_range(0.0, 1.0, "m", open_lo=True), 0.01)},
     "sensor": {
-        "range_m": (float, positive, 0.025),
-        "stuck_s": (float, non_negative, 0.05),
-        "stuck_tolerance_m": (float, non_negative, 0.5e-6),
-        "stuck_drive_v": (float, positive, 5.0e-5),
-        "max_frame_age_s": (float, positive, 0.003),
-        "timeout_frames": (int, lambda v: None if v >= 1 else "must be >= 1", 4),
+        "range_m": (float, in_range(0.0, 1.0, "m", open_lo=True), 0.025),
+        "stuck_s": (float, in_range(0.0, 10.0, "s"), 0.05),
+        "stuck_tolerance_m": (float, in_range(0.0, 1e-3, "m"), 0.5e-6),
+        "stuck_drive_v": (float, in_range(1e-9, 100.0, "V"), 5.0e-5),
+        "max_frame_age_s": (float, in_range(1e-5, 10.0, "s"), 0.003),
+        "timeout_frames": (int, in_range(1, 1_000_000), 4),
     },
 }
 

@@ -348,12 +348,12 @@ def test_the_shipped_safety_config_fits_the_shipped_plant_at_1_khz():
 
 
 @pytest.mark.parametrize("text, key, words", [
-    ("voltage: {max_v: 1.0e6}\n", "voltage.max_v", "input.u_max"),
+    ("voltage: {max_v: 100.0}\n", "voltage.max_v", "input.u_max"),
     ("voltage: {min_v: -12.0}\n", "voltage.min_v", "input.u_min"),
     ("position: {x1_max_m: 0.02}\n", "position.x1_max_m", "envelope.x1_m"),
     ("sensor: {timeout_frames: 1000000}\n", "sensor.timeout_frames", "watchdog of 5 ms"),
     ("sensor: {timeout_frames: 6}\n", "sensor.timeout_frames", "at most 5"),
-], ids=["max_v-1e6", "min_v-below-plant", "envelope-wider", "timeout-1e6", "timeout-6"])
+], ids=["max_v-100", "min_v-below-plant", "envelope-wider", "timeout-1e6", "timeout-6"])
 def test_a_safety_config_wider_than_what_lies_below_is_one_line(tmp_path: Path, text: str,
                                                                 key: str, words: str):
     sc = _safety(tmp_path, text)

@@ -81,10 +81,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--duration", metavar="S", default=10.0,
                    type=finite_float(lambda v: v > 0.0, "must be > 0"),
                    help="run length in seconds (default: 10)")
-    g.add_argument("--rate-hz", metavar="HZ", default=1000.0,
+    g.add_argument("--rate-hz", metavar="HZ", default=None,
                    type=finite_float(lambda v: 0.0 < v <= MAX_RATE_HZ,
                                      f"must be in (0, {MAX_RATE_HZ:g}]"),
-                   help="loop rate; the controller is discretized at 1/rate (default: 1000)")
+                   help="loop rate; the controller is discretized at 1/rate (default: 1 / the "
+                        "controller config's period_s, 1000 for every packaged one)")
     g.add_argument("--rt", action=argparse.BooleanOptionalAction, default=True,
                    help="real-time set-up where permitted: SCHED_FIFO, CPU affinity, mlockall, "
                         "timer slack, gc frozen and off; each step reports done / not "
@@ -232,6 +233,13 @@ class _Parts:
 
 def _build(args: argparse.Namespace) -> _Parts | int:
     """Configs, controller, estimator, transport and log sinks; or an exit status."""
+    if args.rate_hz is None:  # the controller config's period_s drives the loop (its range,
+        # 1e-5 .. 1 s, lies inside --rate-hz's)
+        try:
+            cc_period = load_controller(args.controller).period_s
+        except ConfigError as exc:
+            return fail(str(exc))
+        args.rate_hz = 1.0 / cc_period
     if (msg := _check_args(args)) is not None:
         return fail(msg)
     period_s = 1.0 / args.rate_hz

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 
-from maglev_hil.config import ControllerConfig, PlantConfig
+from maglev_hil.config import ConfigError, ControllerConfig, PlantConfig
 from maglev_hil.control.estimators import Estimator, make_estimator
 from maglev_hil.control.ppi import PPIController
 
@@ -62,4 +62,7 @@ def build_estimator(
         "delay_samples": pc.sensor.delay_samples,
         "bias_rate_std": e.bias_rate_std if e.bias_model == "ramp" else 0.0,
         "periodic_hz": e.periodic_hz, "periodic_std": e.periodic_std}
-    return make_estimator(e.kind, period_s or cc.period_s, pc.params, sigma, **opts)
+    try:
+        return make_estimator(e.kind, period_s or cc.period_s, pc.params, sigma, **opts)
+    except ValueError as exc:  # no finite filter for these numbers: the config's one line
+        raise ConfigError(f"{cc.source}: estimator: {exc}") from None

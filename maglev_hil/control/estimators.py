@@ -78,19 +78,45 @@ class DirtyDerivative:
         return y_m, self.x2
 
 
+#: Riccati iterations before the closed-form solve takes over (the shipped configs converge
+#: in 130-280; a tiny process noise, e.g. bias_std 1e-9, would take 10^5 and more).
+MAX_RICCATI_ITERATIONS = 500
+
+
 def steady_state_gain(a: np.ndarray, h: np.ndarray, q: np.ndarray, r: float) -> np.ndarray:
-    """The steady-state Kalman gain by iterating the Riccati recursion to convergence."""
+    """The steady-state Kalman gain: the Riccati recursion iterated to convergence (what the
+    shipped configs' figures come from), bounded by MAX_RICCATI_ITERATIONS, after which
+    scipy's solver of the discrete algebraic Riccati equation gives it at once. ValueError
+    (one line) when there is no finite gain: a NaN or an overflow is never handed on."""
     p = np.eye(a.shape[0]) * 1e-6
     k = np.zeros(a.shape[0])
-    for _ in range(100_000):
-        pm = a @ p @ a.T + q
-        s = float(h @ pm @ h) + r
-        k_new = pm @ h / s
-        p_new = pm - np.outer(k_new, h @ pm)
-        if np.allclose(k_new, k, rtol=1e-12, atol=0.0):
-            return k_new
-        p, k = p_new, k_new
-    return k
+    with np.errstate(all="ignore"):  # an overflow shows as a non-finite gain, refused below
+        for _ in range(MAX_RICCATI_ITERATIONS):
+            pm = a @ p @ a.T + q
+            s = float(h @ pm @ h) + r
+            k_new = pm @ h / s
+            if not np.all(np.isfinite(k_new)):
+                break
+            if np.all(np.abs(k_new - k) <= 1e-12 * np.abs(k)):  # np.allclose(rtol=1e-12, atol=0)
+                return k_new
+            p, k = pm - np.outer(k_new, h @ pm), k_new
+    return _dare_gain(a, h, q, r)
+
+
+def _dare_gain(a: np.ndarray, h: np.ndarray, q: np.ndarray, r: float) -> np.ndarray:
+    """The steady-state gain from the a-priori covariance that solves the filter's DARE."""
+    from scipy.linalg import solve_discrete_are  # only for the slow cases: 0.3 s to import
+
+    try:
+        with np.errstate(all="ignore"):
+            pm = solve_discrete_are(a.T, h[:, None], q, np.array([[r]]))
+            k = pm @ h / (float(h @ pm @ h) + r)
+    except (np.linalg.LinAlgError, ValueError):
+        k = np.full(a.shape[0], np.nan)
+    if not np.all(np.isfinite(k)):
+        raise ValueError("the Kalman filter has no finite steady-state gain for these noise "
+                         "levels (estimator accel_std / bias_std against the sensor noise)")
+    return np.asarray(k)
 
 
 class KalmanEstimator:

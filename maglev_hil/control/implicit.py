@@ -92,9 +92,13 @@ class Predictor:
 
     @classmethod
     def for_period(cls, period_s: float, mu: float) -> Predictor:
-        if mu == 0.0:
-            return cls(period_s, 0.5 * period_s * period_s, 1.0)
-        decay = math.exp(-mu * period_s)
+        x = mu * period_s
+        if x < 1e-3:  # the closed form cancels (1e-300 1/s: phi = 0): its Taylor series
+            t = period_s
+            return cls(t * (1.0 - x / 2.0 + x * x / 6.0 - x**3 / 24.0 + x**4 / 120.0),
+                       t * t * (0.5 - x / 6.0 + x * x / 24.0 - x**3 / 120.0 + x**4 / 720.0),
+                       math.exp(-x))
+        decay = math.exp(-x)
         phi = (1.0 - decay) / mu
         return cls(phi, (period_s - phi) / mu, decay)
 
