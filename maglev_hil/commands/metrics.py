@@ -52,6 +52,11 @@ def load_scores(files: list[Path]) -> list[dict[str, Any]] | str:
                         "_meta": rec.meta})
         except RecordingError as exc:
             return str(exc)
+        except (ValueError, TypeError, KeyError, OverflowError) as exc:
+            # a stored setting of the wrong shape (period_s "abc", a count given as a list):
+            # the file is bad input, said in one line
+            return (f"{f}: a stored setting the scores need is malformed "
+                    f"({type(exc).__name__}: {' '.join(str(exc).split())[:80]})")
     return out
 
 

@@ -19,7 +19,13 @@ from maglev_hil.commands._common import (
     non_negative_float,
     positive_float,
 )
-from maglev_hil.config import DEFAULT_CONTROLLER, DEFAULT_PLANT, load_controller, load_plant
+from maglev_hil.config import (
+    DEFAULT_CONTROLLER,
+    DEFAULT_PLANT,
+    ConfigError,
+    load_controller,
+    load_plant,
+)
 from maglev_hil.logging.offline import write_offline
 from maglev_hil.plant import DEFAULT_SUBSTEPS
 from maglev_hil.telemetry import (
@@ -126,11 +132,40 @@ def _recorded_settings(rec: Any) -> dict[str, Any]:
                 # the noise as an override only if it was one (else: the rig file's own)
                 "noise_std": (run.get("noise_std_m") if run.get("noise_std_given", True)
                               else None), "seed": run.get("seed"),
-                "x0": tuple(x0) if x0 is not None else None,
+                "x0": x0,
                 "command_resolution": run.get("command_resolution_v")}
     return {"mode": "sampled", "duration": run.get("duration_s"),
             "period_s": run.get("period_s"), "noise_std": run.get("noise_std_m"),
             "seed": run.get("seed")}
+
+
+def _checked_settings(rec: Any) -> dict[str, Any] | str:
+    """The recording's settings through the command line's own validators (each option's
+    type and choices, as if given as text), or the one-line reason one is refused."""
+    probe = argparse.ArgumentParser(add_help=False)
+    add_arguments(probe)
+    actions = {a.dest: a for a in probe._actions}
+    out: dict[str, Any] = {}
+    for key, value in _recorded_settings(rec).items():
+        if value is None:
+            continue
+        action = actions[key]
+        flag = action.option_strings[0]
+        if key == "x0" and isinstance(value, (list, tuple)) and len(value) == 2:
+            value = ",".join(map(repr, value))
+        if isinstance(value, bool) or not isinstance(value, (str, int, float)):
+            return (f"its stored {flag}: expected a {'pair' if key == 'x0' else 'value'}, "
+                    f"got {type(value).__name__} {str(value)[:40]}")
+        text = str(value)
+        try:
+            parsed = action.type(text) if callable(action.type) else text
+        except (argparse.ArgumentTypeError, ValueError) as exc:
+            return f"its stored {flag}: {exc}"
+        if action.choices is not None and parsed not in action.choices:
+            return (f"its stored {flag}: {text[:40]!r} is not one of "
+                    f"{', '.join(map(str, action.choices))}")
+        out[key] = parsed
+    return out
 
 
 def main(args: argparse.Namespace) -> int:
@@ -146,8 +181,11 @@ def main(args: argparse.Namespace) -> int:
     if rec.kind not in ("simulate", "run"):
         return fail(f"--from {args.from_file}: a recording of kind {rec.kind!r}; simulate "
                     "re-runs recordings of simulate and of the main job")
-    for k, v in _recorded_settings(rec).items():
-        if getattr(args, k) is None and v is not None:
+    settings = _checked_settings(rec)
+    if isinstance(settings, str):
+        return fail(f"--from {args.from_file}: {settings}")
+    for k, v in settings.items():
+        if getattr(args, k) is None:
             setattr(args, k, v)
     with ConfigTexts(rec.meta) as paths:
         for name in ("plant", "controller"):
@@ -158,7 +196,13 @@ def main(args: argparse.Namespace) -> int:
                 setattr(args, name, paths[name])
         if getattr(args, "rig_plant", None) is None and "rig_plant" in paths:
             args.rig_plant = paths["rig_plant"]
-        return _main(args)
+        try:
+            return _main(args)
+        except ConfigError as exc:  # a stored config: named as the recording's, not a temp
+            msg = str(exc)
+            for name, path in paths.items():
+                msg = msg.replace(str(path), f"--from {args.from_file}: its {name} config")
+            return fail(msg)
 
 
 def _main(args: argparse.Namespace) -> int:

@@ -57,6 +57,25 @@ def is_ours(meta: Any) -> bool:
     return isinstance(meta, dict) and meta.get("format") == FORMAT
 
 
+def malformed(meta: Mapping[str, Any]) -> str | None:
+    """What is wrong with the document's shape (None: nothing): `configs` a mapping of
+    name -> {"file", "text"} strings, `run` a mapping, `kind` a string. The values are
+    checked where they are used, by the command line's own validators (`simulate --from`)
+    and the config loaders."""
+    configs, run = meta.get("configs", {}), meta.get("run", {})
+    if not isinstance(meta.get("kind", ""), str):
+        return f"kind: expected a string, got {type(meta['kind']).__name__}"
+    if not isinstance(run, Mapping):
+        return f"run: expected a mapping, got {type(run).__name__}"
+    if not isinstance(configs, Mapping):
+        return f"configs: expected a mapping, got {type(configs).__name__}"
+    for name, doc in configs.items():
+        if not (isinstance(doc, Mapping) and isinstance(doc.get("text"), str)
+                and isinstance(doc.get("file", ""), str)):
+            return f"configs.{str(name)[:40]}: expected {{file, text}} strings"
+    return None
+
+
 class ConfigTexts:
     """The embedded configs as files again (a temporary directory, removed on exit), so the
     ordinary loaders and their checks read them: ``with ConfigTexts(meta) as paths:``."""

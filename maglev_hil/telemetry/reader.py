@@ -3,8 +3,12 @@
 timing record, the summary document), with `rerun.chunk.RrdReader`.
 
 Every way a file can be wrong is a `RecordingError` whose str() is one line naming the file:
-missing, not a regular file, not an .rrd, an .rrd that maglev-hil did not write, or one
-without the record.
+missing, not a regular file, not an .rrd, an .rrd that maglev-hil did not write, one without
+the record, a truncated one, one holding two recordings (a file concatenated with another:
+Rerun reads that as one stream, with every cycle twice), one whose configuration document is
+malformed. The completeness check is our own, so it holds under every rerun-sdk: a run's
+summary document is the last thing its recording gets (`stream.RerunStream.end`), so a file
+without it was cut short; Rerun's own warning of a missing footer (0.47) is refused too.
 """
 
 from __future__ import annotations
@@ -86,21 +90,30 @@ def read(path: str | Path) -> Recording:
     from rerun.chunk import RrdReader
 
     try:
-        with warnings.catch_warnings():  # a file without its footer: we say so ourselves
-            warnings.simplefilter("ignore")
+        with warnings.catch_warnings(record=True) as caught:  # Rerun's, said in our words
+            warnings.simplefilter("always")
             reader = RrdReader(str(p))
-        stores = reader.recordings()
-        if not stores:
-            raise RecordingError(f"{p}: a Rerun file without a recording")
-        wanted = [layout.CONFIG, layout.RECORD, layout.SUMMARY,
-                  *(layout.extra_entity(x) for x in layout.EXTRA_PREFIXES)]
-        chunks = reader.stream(store=stores[0]).filter(
-            content=[f"/{e}" for e in wanted]).to_chunks()
+            stores = reader.recordings()
+            if not stores:
+                raise RecordingError(f"{p}: a Rerun file without a recording")
+            if len(stores) > 1:
+                raise RecordingError(f"{p}: holds {len(stores)} recordings (files "
+                                     "concatenated?); give each run's file on its own")
+            wanted = [layout.CONFIG, layout.RECORD, layout.SUMMARY,
+                      *(layout.extra_entity(x) for x in layout.EXTRA_PREFIXES)]
+            chunks = reader.stream(store=stores[0]).filter(
+                content=[f"/{e}" for e in wanted]).to_chunks()
     except RecordingError:
         raise
     except Exception as exc:  # noqa: BLE001 - the SDK's errors for a damaged file
         first = (str(exc).strip().splitlines() or [type(exc).__name__])[0][:160]
+        if "exceeds file size" in first or "unexpected end" in first.lower():
+            raise RecordingError(f"{p}: truncated (Rerun: {first})") from None
         raise RecordingError(f"{p}: not a readable Rerun recording ({first})") from None
+    for w in caught:
+        text = " ".join(str(w.message).split())
+        if "truncat" in text.lower() or "footer" in text.lower():
+            raise RecordingError(f"{p}: truncated (Rerun: {text[:120]})")
     by_entity: dict[str, list[Any]] = {}
     for c in chunks:
         by_entity.setdefault(c.entity_path.lstrip("/"), []).append(c)
@@ -112,11 +125,23 @@ def read(path: str | Path) -> Recording:
     if meta.get("format_version") != meta_mod.FORMAT_VERSION:
         raise RecordingError(f"{p}: recording format version {meta.get('format_version')!r};"
                              f" this maglev-hil reads version {meta_mod.FORMAT_VERSION}")
+    if (problem := meta_mod.malformed(meta)) is not None:
+        raise RecordingError(f"{p}: its configuration document is malformed: {problem}")
+    if _documents(by_entity.get(layout.CONFIG, [])) > 1:
+        raise RecordingError(f"{p}: holds two recordings of one run (a file concatenated "
+                             "with itself or a copy?): refused, not merged")
     rows = _rows(by_entity.get(layout.RECORD, []))
     if rows is None:
         raise RecordingError(f"{p}: a maglev-hil recording without its record "
                              f"(/{layout.RECORD}): the run wrote no cycle")
+    if (dup := _duplicate_cycle(rows)) is not None:
+        raise RecordingError(f"{p}: cycle {dup} is recorded twice (two recordings in one "
+                             "file?): refused, not merged")
     summary = _document(by_entity.get(layout.SUMMARY, []))
+    if summary is None:
+        raise RecordingError(f"{p}: truncated: it ends before the run's summary (the file "
+                             f"was cut short, or the run's writer died; {rows.size} rows "
+                             "read)")
     extras: dict[str, np.ndarray] = {}
     for prefix in layout.EXTRA_PREFIXES:
         cols = _columns(by_entity.get(layout.extra_entity(prefix), []),
@@ -142,6 +167,25 @@ def _document(chunks: list[Any]) -> Any:
         return json.loads(text)
     except ValueError:
         return None
+
+
+def _documents(chunks: list[Any]) -> int:
+    """How many TextDocuments an entity holds (a recording logs its configuration once)."""
+    n = 0
+    for c in chunks:
+        rb = c.to_record_batch()
+        if "TextDocument:text" in rb.schema.names:
+            col = rb.column(rb.schema.get_field_index("TextDocument:text")).to_pylist()
+            n += sum(1 for v in col if v)
+    return n
+
+
+def _duplicate_cycle(rows: np.ndarray) -> int | None:
+    """A cycle number that two rows of the record share (rows are in cycle order), if any;
+    the final row (`records.FLAG_FINAL`) repeats its cycle by design and is not counted."""
+    cyc = rows["cycle"][(rows["flags"] & records.FLAG_FINAL) == 0]
+    same = np.flatnonzero(np.diff(cyc) == 0)
+    return int(cyc[same[0]]) if same.size else None
 
 
 def _columns(chunks: list[Any], index: str = layout.CYCLE,
