@@ -112,7 +112,7 @@ def test_a_crafted_run_period_is_one_line_in_metrics(tmp_path: Path):
 def test_a_file_concatenated_with_itself_is_refused_not_merged(tmp_path: Path, source: Path):
     twice = tmp_path / "twice.rrd"
     twice.write_bytes(source.read_bytes() * 2)
-    with pytest.raises(RecordingError, match="refused, not merged"):
+    with pytest.raises(RecordingError, match="refused, not merged"):  # 0.41 and 0.47 alike
         read(twice)
     for args in (("metrics", twice), ("simulate", "--from", twice)):
         _one_line_exit_2(_cli(*args), str(twice), "refused, not merged")

@@ -107,13 +107,18 @@ def read(path: str | Path) -> Recording:
         raise
     except Exception as exc:  # noqa: BLE001 - the SDK's errors for a damaged file
         first = (str(exc).strip().splitlines() or [type(exc).__name__])[0][:160]
+        if "trailer starts" in first:  # 0.47: a footer before the end, another after it
+            raise RecordingError(f"{p}: not a readable Rerun recording: holds more than one "
+                                 "(files concatenated?): refused, not merged") from None
         if "exceeds file size" in first or "unexpected end" in first.lower():
-            raise RecordingError(f"{p}: truncated (Rerun: {first})") from None
+            raise RecordingError(f"{p}: not a readable Rerun recording: truncated "
+                                 f"(Rerun: {first})") from None
         raise RecordingError(f"{p}: not a readable Rerun recording ({first})") from None
     for w in caught:
         text = " ".join(str(w.message).split())
         if "truncat" in text.lower() or "footer" in text.lower():
-            raise RecordingError(f"{p}: truncated (Rerun: {text[:120]})")
+            raise RecordingError(f"{p}: not a readable Rerun recording: truncated "
+                                 f"(Rerun: {text[:120]})")
     by_entity: dict[str, list[Any]] = {}
     for c in chunks:
         by_entity.setdefault(c.entity_path.lstrip("/"), []).append(c)
