@@ -122,7 +122,7 @@ def test_rig_file_single_run_equals_family_column(tmp_path, pc):
 def test_rig_file_errors_are_one_line(tmp_path):
     bad = tmp_path / "bad.yaml"
     bad.write_text(RIG_YAML.replace("tau_s: 0.8e-3", "tau_s: -1.0"))
-    with pytest.raises(ConfigError, match=r"coil\.tau_s: must be >= 0"):
+    with pytest.raises(ConfigError, match=r"coil\.tau_s: must be in \[0, 1\] s"):
         load_rig_plant(bad)
     bad.write_text(RIG_YAML + "extra: 1\n")
     with pytest.raises(ConfigError, match="extra: unknown key"):
