@@ -100,6 +100,7 @@ SHORT_RUN: dict[str, dict[str, str]] = {
     "tools/bench_rig_memory.py": {"--minutes": "0.05", "--sample-s": "1", "--warmup-s": "1"},
     "tools/bench_sim.py": {"--runs": "2", "--ref-runs": "1", "--duration": MAIN_DURATION_S},
     "tools/check_recording.py": {"--duration": MAIN_DURATION_S},
+    "tools/fuzz_inputs.py": {"--examples": "5"},
     "tools/fuzz_protocol.py": {"--inputs": "1000"},
 }
 

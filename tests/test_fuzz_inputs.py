@@ -8,6 +8,7 @@ prints the figures (cases tried, the slowest load, tracebacks).
 
 from __future__ import annotations
 
+import os
 import time
 from collections.abc import Callable
 from pathlib import Path
@@ -37,6 +38,8 @@ from maglev_hil.safety import DEFAULT_SAFETY, SAFETY_SCHEMA, check_safety_fits, 
 #: the issue's bound for loading and checking any config, on this process's CPU time: the wall
 #: time of a shared 2-CPU machine is up to 3x that (measured), which is the machine's load
 BOUND_S = 1.0
+#: drawn examples per property: a few hundred in CI; tools/fuzz_inputs.py sets more
+EXAMPLES = int(os.environ.get("MAGLEV_FUZZ_EXAMPLES", "200"))
 HOSTILE: list[Any] = [float("nan"), float("inf"), float("-inf"), 0, 0.0, -1, -1.0, 1e300,
                       -1e300, 1e-300, -1e-300, 10**29, [1.0] * 10_000, "abc", "1:30", None,
                       True, {"a": 1}, [], "1e300"]
@@ -118,7 +121,7 @@ def test_every_numeric_key_against_the_hostile_values(tmp_path: Path, name: str,
     assert slowest < BOUND_S
 
 
-@settings(max_examples=200, deadline=2000, suppress_health_check=[HealthCheck.too_slow,
+@settings(max_examples=EXAMPLES, deadline=2000, suppress_health_check=[HealthCheck.too_slow,
                                                                    HealthCheck.function_scoped_fixture])
 @given(case=st.sampled_from(CASES), value=values())
 def test_any_value_of_any_numeric_key_is_a_config_error_or_a_config(tmp_path: Path,
@@ -140,7 +143,7 @@ STORED = ("mode", "feedback", "duration_s", "period_s", "discretization", "noise
           "seed", "x0", "command_resolution_v")
 
 
-@settings(max_examples=200, deadline=1000)
+@settings(max_examples=EXAMPLES, deadline=1000)
 @given(kind=st.sampled_from(["simulate", "run"]), key=st.sampled_from(STORED),
        value=st.one_of(values(), st.lists(values(), max_size=4)))
 def test_any_stored_setting_is_a_setting_or_one_line(kind: str, key: str, value: Any):
