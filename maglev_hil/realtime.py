@@ -57,6 +57,17 @@ def default_cpu() -> int | None:
         return None
 
 
+def rig_cpu() -> int | None:
+    """The CPU a rig process (`maglev-hil rig`, its C harness and plant) takes by default:
+    the first one this process may use when there are two or more, so that it never shares
+    the host loop's (`default_cpu`, the last): two SCHED_FIFO jobs on one CPU starve each
+    other. On one CPU, that one."""
+    try:
+        return min(os.sched_getaffinity(0))
+    except (AttributeError, OSError, ValueError):
+        return None
+
+
 @dataclass
 class RealtimeSession:
     steps: list[Step] = field(default_factory=list)

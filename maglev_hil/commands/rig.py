@@ -117,6 +117,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="stop after S seconds of rig time (default: at SIGINT/SIGTERM)")
     r.add_argument("--watchdog-ms", metavar="MS", type=bounded_int(2, 250), default=None,
                    help="the watchdog at start (default: 5 ms, or two periods if longer)")
+    r.add_argument("--overvoltage-v", metavar="V", default=None,
+                   type=finite_float(lambda v: 0.001 <= v <= 32.767,
+                                     "must be in [0.001, 32.767] (the wire's 1 mV counts)"),
+                   help="the firmware's overvoltage limit, reported in Status page 5: an "
+                        "enabled command beyond V on either coil latches OVERVOLTAGE (the "
+                        "rig faults, 0 V, session ended; SPEC.md §5). Default: none (page 5 "
+                        "says none configured; the driver clamps to the plant's bounds)")
     r.add_argument("--seed", metavar="N", type=bounded_int(0), default=0,
                    help="sensor noise seed (default: 0)")
     r.add_argument("--noise-std", metavar="M", type=non_negative_float, default=None,
@@ -129,12 +136,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="announce this version instead of this codebase's (a handshake drill: "
                         "hosts of another major are refused)")
     r.add_argument("--rt", action=argparse.BooleanOptionalAction, default=True,
-                   help="real-time set-up where permitted (SCHED_FIFO, CPU, mlockall, timer "
-                        "slack; default: --rt)")
+                   help="real-time set-up where permitted, as the host's (SCHED_FIFO, CPU, "
+                        "mlockall, timer slack; one rt: line per step on stderr; the C rig "
+                        "and its plant too; default: --rt)")
     r.add_argument("--rt-priority", metavar="P", type=bounded_int(1, 99), default=70,
                    help="SCHED_FIFO priority with --rt (default: 70, below the host's 80)")
     r.add_argument("--cpu", metavar="N", type=bounded_int(0), default=None,
-                   help="CPU with --rt (default: the first one; the host takes the last)")
+                   help="CPU with --rt (default: the first one this process may use, when "
+                        "there are two or more: the host's loop takes the last)")
     r.add_argument("--spin-us", metavar="US", type=non_negative_float,
                    default=DEFAULT_SPIN_NS / 1e3,
                    help=f"spin this long before each deadline (default: {DEFAULT_SPIN_NS / 1e3:g})")
@@ -205,6 +214,13 @@ def _open_port(args: argparse.Namespace, faults: LinkFaults) -> RigPort:
                        "bitrate": args.bitrate}, args.node, faults=faults)
 
 
+def _cpu(args: argparse.Namespace) -> int | None:
+    """The rig's CPU: --cpu, else one that is not the host loop's (`realtime.rig_cpu`)."""
+    from maglev_hil.realtime import rig_cpu
+
+    return args.cpu if args.cpu is not None else rig_cpu()
+
+
 def _say(line: str) -> None:
     print(f"maglev-hil rig: {line}", file=sys.stderr, flush=True)
 
@@ -235,7 +251,8 @@ def main(args: argparse.Namespace) -> int:
     except PortError as exc:
         return fail(f"rig: {exc}", exitcodes.TRANSPORT_ERROR)
     rig = Rig(pc, period_s=period_s, seed=args.seed, noise_std_m=args.noise_std, inject=inject,
-              watchdog_ms=watchdog_ms, boot_epoch=args.boot_epoch)
+              watchdog_ms=watchdog_ms, boot_epoch=args.boot_epoch,
+              overvoltage_v=args.overvoltage_v)
     endpoint = RigEndpoint(rig, RigCodec(major, minor, args.boot_epoch), log=_say,
                            errors=port.errors, set_session=port.set_session,
                            out_of_range_at=-1 if args.out_of_range is None
@@ -259,16 +276,10 @@ def main(args: argparse.Namespace) -> int:
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     rt = None
     try:
-        if args.rt:
-            from maglev_hil.realtime import default_cpu, setup_realtime
+        if args.rt:  # the host's own set-up, its rt: lines on stderr (docs/realtime.md)
+            from maglev_hil.realtime import setup_realtime
 
-            cpu = args.cpu
-            if cpu is None:
-                import os
-
-                cpus = sorted(os.sched_getaffinity(0))
-                cpu = cpus[0] if len(cpus) > 1 else default_cpu()
-            rt = setup_realtime(args.rt_priority, cpu, report=lambda line: None)
+            rt = setup_realtime(args.rt_priority, _cpu(args))
         if writer is not None:  # after the set-up: the loop's priority and CPU (logwriter)
             writer.start()
         loop.run(args.duration)
@@ -307,14 +318,8 @@ def _c_rig(args: argparse.Namespace, period_s: float, watchdog_ms: int) -> int:
     if unsupported:
         return fail(f"rig: {unsupported[0]} is not offered by --firmware c (the Python rig "
                     "injects faults)")
-    cpu = args.cpu
-    if args.rt and cpu is None:
-        import os
-
-        cpus = sorted(os.sched_getaffinity(0))
-        cpu = cpus[0] if len(cpus) > 1 else None
     try:
-        return run(args, period_s, watchdog_ms, cpu)
+        return run(args, period_s, watchdog_ms, _cpu(args) if args.rt else None)
     except CRigError as exc:
         return fail(f"rig: {exc}", exitcodes.TRANSPORT_ERROR)
 
@@ -322,7 +327,7 @@ def _c_rig(args: argparse.Namespace, period_s: float, watchdog_ms: int) -> int:
 def _summary(args: argparse.Namespace, rig: Rig, endpoint: RigEndpoint, loop: RigLoop,
              port: RigPort, spec: FaultSpec, rt: Any) -> dict[str, Any]:
     return {
-        "rig": rig.summary(),
+        "rig": {**rig.summary(), "overvoltage_mv": rig.sm.overvoltage_mv},
         "link": {**endpoint.summary(), **port.summary()},
         "loop": {**loop.summary(), "rate_hz": args.rate_hz},
         "faults": spec.to_dict(),

@@ -25,6 +25,7 @@ from types import FrameType
 from typing import Any
 
 import firmware_protocol
+from firmware_protocol import OVERVOLTAGE_NONE
 
 HERE = Path(__file__).resolve().parent
 PROTOCOL_C = Path(firmware_protocol.__file__).resolve().parent / "c"
@@ -67,14 +68,6 @@ def build(cache: Path | None = None) -> Path:
     return exe
 
 
-def _realtime(pid: int, priority: int, cpu: int | None) -> None:
-    with contextlib.suppress(AttributeError, OSError, ValueError):
-        os.sched_setscheduler(pid, os.SCHED_FIFO, os.sched_param(priority))
-    if cpu is not None:
-        with contextlib.suppress(AttributeError, OSError, ValueError):
-            os.sched_setaffinity(pid, {cpu})
-
-
 def _kill(proc: subprocess.Popen[Any], what: str) -> None:
     if proc.poll() is None:
         print(f"maglev-hil rig: {what} did not end within {STOP_S:g} s of being asked; "
@@ -101,14 +94,16 @@ def run(args: Any, period_s: float, watchdog_ms: int, cpu: int | None) -> int:
             plant_argv += ["--noise-std", repr(args.noise_std)]
         plant = subprocess.Popen(plant_argv, stdin=to_plant_r, stdout=from_plant_w)
         duration_ms = 0 if args.duration is None else max(1, round(args.duration * 1e3))
+        ov = getattr(args, "overvoltage_v", None)
         crig = subprocess.Popen(
             [str(exe), str(round(period_s * 1e6)), str(watchdog_ms), str(args.boot_epoch),
-             str(duration_ms), str(to_plant_w), str(from_plant_r)],
+             str(duration_ms), str(to_plant_w), str(from_plant_r),
+             str(OVERVOLTAGE_NONE if ov is None else round(ov * 1e3)),
+             # the C rig's own real-time set-up (mlockall cannot be done from outside)
+             str(args.rt_priority if args.rt else 0), str(-1 if cpu is None else cpu)],
             pass_fds=(to_plant_w, from_plant_r), stdout=subprocess.PIPE, text=True)
         for fd in (to_plant_r, to_plant_w, from_plant_r, from_plant_w):
             os.close(fd)
-        if args.rt:
-            _realtime(crig.pid, args.rt_priority, cpu)
 
         killer: list[threading.Timer] = []
 

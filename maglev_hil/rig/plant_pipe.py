@@ -14,7 +14,8 @@ both rigs' records. Ends at end of input; then the record (`rig_*` arrays, .npz)
 was given. The record is the Python rig's fixed-size ring: with a path, a writer thread
 takes every row out as it comes (`rig.logwriter`), so memory stays bounded however long the
 C rig runs, and the plant never stalls on a growing buffer. `--rt-priority`/`--cpu`: the
-plant puts itself at SCHED_FIFO on that CPU first, so the writer inherits both.
+plant takes the real-time set-up of `realtime.setup_realtime` first (its lines on stderr as
+``rt (plant): ...``), so the writer inherits the priority and the CPU.
 """
 
 from __future__ import annotations
@@ -30,6 +31,7 @@ from pathlib import Path
 
 from maglev_hil.config import DEFAULT_PLANT, load_plant
 from maglev_hil.plant import advance
+from maglev_hil.realtime import setup_realtime
 from maglev_hil.rig.logwriter import LogWriter
 from maglev_hil.rig.model import SUBSTEP_S
 from maglev_hil.rig.record import RigRecord
@@ -93,6 +95,10 @@ def serve(plant: PipePlant, rx: object, tx: object) -> None:
         flush()
 
 
+def _report(line: str) -> None:
+    print(line.replace("rt: ", "rt (plant): ", 1), file=sys.stderr, flush=True)
+
+
 def main(argv: list[str] | None = None) -> int:
     p = argparse.ArgumentParser(description="the C rig's plant (internal)")
     p.add_argument("--plant", type=Path, default=DEFAULT_PLANT)
@@ -102,12 +108,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--rt-priority", type=int, default=None)
     p.add_argument("--cpu", type=int, default=None)
     args = p.parse_args(argv)
-    if args.rt_priority is not None:
-        with contextlib.suppress(AttributeError, OSError, ValueError):
-            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(args.rt_priority))
-    if args.cpu is not None:
-        with contextlib.suppress(AttributeError, OSError, ValueError):
-            os.sched_setaffinity(0, {args.cpu})
+    if args.rt_priority is not None:  # the rig's set-up (the writer thread inherits it)
+        setup_realtime(args.rt_priority, args.cpu, report=_report)
     for sig in (signal.SIGINT, signal.SIGTERM):  # the C rig ends the run: end of input
         signal.signal(sig, signal.SIG_IGN)
     plant = PipePlant(args.plant, args.seed, args.noise_std)

@@ -2,7 +2,14 @@
  * c_rig: a rig process built on the C state machine a firmware author would flash
  * (firmware_protocol/c/mp_rig.c and maglev_protocol.c), in a small POSIX harness.
  *
- *   c_rig PERIOD_US WATCHDOG_MS BOOT_EPOCH DURATION_MS TO_PLANT_FD FROM_PLANT_FD
+ *   c_rig PERIOD_US WATCHDOG_MS BOOT_EPOCH DURATION_MS TO_PLANT_FD FROM_PLANT_FD \
+ *         OVERVOLTAGE_MV RT_PRIORITY CPU
+ *
+ * OVERVOLTAGE_MV: the firmware's limit (65535: none configured), as mp_rig's config takes it.
+ * RT_PRIORITY (0: none) and CPU (-1: any): the real-time set-up of maglev_hil/realtime.py,
+ * done here because mlockall holds only for the process that calls it: SCHED_FIFO, the CPU,
+ * mlockall, a 1 ns timer slack, each step one `rt:` line on stderr worded as the host's
+ * (docs/realtime.md); a step refused is said and the run goes on.
  *
  * The harness does what a microcontroller's main loop does, with POSIX standing in for the
  * hardware: a pseudo-terminal is the UART (its path goes to stdout, one line), CLOCK_MONOTONIC
@@ -23,15 +30,18 @@
  * Ends at SIGINT/SIGTERM or after DURATION_MS (0: never); prints one JSON line on stdout.
  * The process's own stalls pause the emulated rig (as in maglev_hil/rig/process.py).
  */
-#define _GNU_SOURCE /* ppoll, cfmakeraw, posix_openpt */
+#define _GNU_SOURCE /* ppoll, cfmakeraw, posix_openpt, sched_setaffinity */
 
 #include <errno.h>
 #include <fcntl.h>
 #include <poll.h>
+#include <sched.h>
 #include <signal.h>
 #include <stdio.h>
 #include <stdlib.h>
 #include <string.h>
+#include <sys/mman.h>
+#include <sys/prctl.h>
 #include <termios.h>
 #include <time.h>
 #include <unistd.h>
@@ -99,6 +109,55 @@ static int feed_byte(mp_rig *r, mp_stream *s, uint8_t byte, uint64_t t, uint64_t
     if (m.kind == MP_COIL_COMMAND) note_command(&m.u.coil_command, now);
     return mp_rig_handle(r, &m, 1, t, reply);
 }
+/* One `rt:` line per step, worded as realtime.Step.line (Python's OSError text). */
+static void rt_step(const char *name, int ok, const char *detail)
+{
+    fprintf(stderr, "rt: %s: %s (%s)\n", name, ok ? "done" : "not permitted", detail);
+}
+
+static void rt_refused(const char *name, int err)
+{
+    char detail[128];
+    snprintf(detail, sizeof detail, "[Errno %d] %s", err, strerror(err));
+    rt_step(name, 0, detail);
+}
+
+static void realtime_setup(int priority, int cpu)
+{
+    struct sched_param sp;
+    char detail[64];
+    int slack;
+    memset(&sp, 0, sizeof sp);
+    sp.sched_priority = priority;
+    if (sched_setscheduler(0, SCHED_FIFO, &sp) == 0) {
+        snprintf(detail, sizeof detail, "priority %d", priority);
+        rt_step("SCHED_FIFO", 1, detail);
+    } else {
+        rt_refused("SCHED_FIFO", errno);
+    }
+    if (cpu >= 0) {
+        cpu_set_t set;
+        CPU_ZERO(&set);
+        CPU_SET(cpu, &set);
+        if (sched_setaffinity(0, sizeof set, &set) == 0) {
+            snprintf(detail, sizeof detail, "CPU %d", cpu);
+            rt_step("affinity", 1, detail);
+        } else {
+            rt_refused("affinity", errno);
+        }
+    }
+    if (mlockall(MCL_CURRENT | MCL_FUTURE) == 0) rt_step("mlockall", 1, "current and future pages");
+    else rt_step("mlockall", 0, strerror(errno));
+    slack = prctl(PR_GET_TIMERSLACK, 0, 0, 0, 0);
+    if (prctl(PR_SET_TIMERSLACK, 1UL, 0, 0, 0) == 0) {
+        snprintf(detail, sizeof detail, "1 ns (was %d ns)", slack);
+        rt_step("timer slack", 1, detail);
+    } else {
+        rt_step("timer slack", 0, strerror(errno));
+    }
+    fflush(stderr);
+}
+
 static int16_t out_upper = 0;
 static int last_state = -1, last_faults = -1;
 
@@ -205,11 +264,12 @@ int main(int argc, char **argv)
     struct sigaction sa;
     uint32_t errors[MP_NUM_REASONS];
     char trip[32];
+    char overvoltage[16];
     char stall_list[32 * 16];
 
-    if (argc != 7) {
+    if (argc != 10) {
         fprintf(stderr, "usage: c_rig PERIOD_US WATCHDOG_MS BOOT_EPOCH DURATION_MS "
-                        "TO_PLANT_FD FROM_PLANT_FD\n");
+                        "TO_PLANT_FD FROM_PLANT_FD OVERVOLTAGE_MV RT_PRIORITY CPU\n");
         return 2;
     }
     period = strtoull(argv[1], NULL, 10) * 1000u;
@@ -217,17 +277,19 @@ int main(int argc, char **argv)
     cfg.node_id = 1;
     cfg.watchdog_ms = (uint8_t)atoi(argv[2]);
     cfg.boot_epoch = (uint16_t)atoi(argv[3]);
-    cfg.overvoltage_mv = MP_OVERVOLTAGE_NONE;
+    cfg.overvoltage_mv = (uint16_t)strtoul(argv[7], NULL, 10);
     cfg.fw_major = 0;
     cfg.fw_minor = 1;
     cfg.fw_patch = 0;
     duration = strtoull(argv[4], NULL, 10) * 1000000u;
     to_plant = atoi(argv[5]);
     from_plant = atoi(argv[6]);
-    if (period == 0 || cfg.watchdog_ms < MP_WATCHDOG_MIN_MS) {
-        fprintf(stderr, "c_rig: bad period or watchdog\n");
+    if (period == 0 || cfg.watchdog_ms < MP_WATCHDOG_MIN_MS ||
+        (cfg.overvoltage_mv > 0x7FFF && cfg.overvoltage_mv != MP_OVERVOLTAGE_NONE)) {
+        fprintf(stderr, "c_rig: bad period, watchdog or overvoltage limit\n");
         return 2;
     }
+    if (atoi(argv[8]) > 0) realtime_setup(atoi(argv[8]), atoi(argv[9]));
 
     /* before the path is printed: whoever reads it may signal the end at once */
     memset(&sa, 0, sizeof sa);
@@ -340,13 +402,15 @@ int main(int argc, char **argv)
                                      i ? ", " : "", stall_at_ms[i]);
         }
     }
+    if (cfg.overvoltage_mv == MP_OVERVOLTAGE_NONE) strcpy(overvoltage, "null");
+    else snprintf(overvoltage, sizeof overvoltage, "%u", (unsigned)cfg.overvoltage_mv);
     if (rig.tripped) {
         snprintf(trip, sizeof trip, "%.9f", (double)rig.trip_ns / 1e9);
     } else {
         strcpy(trip, "null");
     }
     printf("{\"rig\": {\"firmware\": \"c\", \"state\": \"%s\", \"faults\": %u, "
-           "\"watchdog_ms\": %u, \"watchdog_trips\": %lu, \"watchdog_trip_s\": %s, "
+           "\"watchdog_ms\": %u, \"overvoltage_mv\": %s, \"watchdog_trips\": %lu, \"watchdog_trip_s\": %s, "
            "\"missed_commands\": %lu, \"stale_commands\": %lu, \"frames\": %lu}, "
            "\"link\": {\"frames_sent\": %lu, \"unsent\": %lu, \"messages_in\": %lu, "
            "\"rtt_us\": {\"p50\": %.1f, \"p99\": %.1f, \"max\": %.1f, \"n\": %lu}, "
@@ -354,7 +418,8 @@ int main(int argc, char **argv)
            "\"bad_field\": %lu, \"counter_repeat\": %lu, \"counter_jump\": %lu}}, "
            "\"loop\": {\"cycles\": %lu, \"stalls\": %lu, \"stall_at_ms\": [%s]}}\n",
            rig.state == MP_STATE_IDLE ? "idle" : rig.state == MP_STATE_ARMED ? "armed" : "faulted",
-           (unsigned)rig.faults, (unsigned)rig.watchdog_ms, (unsigned long)rig.watchdog_trips,
+           (unsigned)rig.faults, (unsigned)rig.watchdog_ms, overvoltage,
+           (unsigned long)rig.watchdog_trips,
            trip,
            (unsigned long)rig.missed_commands, (unsigned long)rig.stale_commands,
            (unsigned long)frames_sent, (unsigned long)frames_sent, (unsigned long)unsent,
