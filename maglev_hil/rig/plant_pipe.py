@@ -23,7 +23,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import math
-import os
 import signal
 import struct
 import sys
