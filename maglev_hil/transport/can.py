@@ -8,7 +8,9 @@ python-can's own tools spell them) wins over the ``CAN_INTERFACE`` / ``CAN_CHANN
 (``~/can.conf``, ``/etc/can.conf``, ``~/.can``, ``~/.canrc``, or `--can-config FILE`);
 `--can-context` picks a section of that file and a ``_CONTEXT`` suffix of the variables.
 Any interface python-can supports works: socketcan on a rig, ``slcan`` on a serial CAN adapter
-(or `maglev-hil rig --slcan-pty`), ``virtual`` inside one process.
+(or `maglev-hil rig --slcan-pty`), ``virtual`` inside one process. slcan goes through
+`transport.slcan_fast.FastSlcanBus`, python-can's own class with a read that takes a whole
+chunk at once instead of a byte per call (the figures are in that module).
 
 The bus gets id filters for this node's rig-to-host messages, so other nodes' traffic and
 other hosts' commands never reach the decoder. Extended-id and remote frames are refused
@@ -46,6 +48,8 @@ OPEN_HINTS = {
     "slcan": "slcan needs the serial port of a CAN adapter as --channel, e.g. /dev/ttyACM0 "
              "or the pty `maglev-hil rig --slcan-pty` prints",
 }
+#: Frames taken per readable wake-up at most (7 per ms at 1 kHz: a flood's guard).
+_DRAIN_MAX = 256
 _KWARG = re.compile(r"([_a-zA-Z][_a-zA-Z0-9]*)=(\S*)")
 
 
@@ -161,7 +165,7 @@ class CanTransport(WireTransport):
         self.config = config
         self.where = f"can {config['interface']}:{config.get('channel')} node {self.node}"
         try:
-            self.bus = bus = can.Bus(**config)
+            self.bus = bus = _open_bus(config)
         except Exception as exc:  # noqa: BLE001 - interfaces raise anything; one line
             why = open_failure(exc, str(config.get("channel")))
             hint = OPEN_HINTS.get(str(config["interface"]))
@@ -200,12 +204,16 @@ class CanTransport(WireTransport):
         try:
             if fd is not None:
                 # frames while the descriptor stays readable, until the time is up (an
-                # interface that parses slowly, such as slcan byte by byte, must not run
-                # the read past its deadline: what is left waits for the next read)
+                # interface that parses slowly must not run the read past its deadline:
+                # what is left waits for the next read)
                 end = time.monotonic() + max(0.0, timeout_s)
                 wait = max(0.0, timeout_s)
                 while select.select((fd,), (), (), wait)[0]:
-                    self._take(bus.recv, 0.0, dec, out)
+                    # every frame the bus holds: slcan_fast keeps the lines of a chunk,
+                    # which the descriptor no longer shows (at most _DRAIN_MAX: a flood)
+                    n = 0
+                    while n < _DRAIN_MAX and self._take(bus.recv, 0.0, dec, out):
+                        n += 1
                     left = end - time.monotonic()
                     if out and left <= 0.0:
                         break
@@ -248,6 +256,16 @@ class CanTransport(WireTransport):
             self._v1.feed(frame.arbitration_id, data, is_extended_id=frame.is_extended_id,
                           is_remote_frame=frame.is_remote_frame)
         return True
+
+
+def _open_bus(config: dict[str, Any]) -> Any:
+    """`can.Bus` of the loaded config; slcan through our subclass that reads a whole chunk
+    at once (python-can's reads byte by byte: transport/slcan_fast.py, with the figures)."""
+    if config.get("interface") == "slcan":
+        from maglev_hil.transport.slcan_fast import open_bus
+
+        return open_bus(config)
+    return can.Bus(**config)
 
 
 def _why(exc: BaseException) -> str:
