@@ -251,5 +251,8 @@ class RigEndpoint:
             # to the microsecond (the histogram's upper bin edges), as the host's link stats
             "rtt_us": {"p50": rtt.rtt_percentile_us(0.5), "p99": rtt.rtt_percentile_us(0.99),
                        "max": rtt.rtt_max_ns / 1e3 if rtt.rtt_count else None,
-                       "n": rtt.rtt_count},
+                       "n": rtt.rtt_count,
+                       # [[us, count], ...] of the non-empty 1 us bins (the last: beyond),
+                       # so that runs can be pooled (tools/bench_link.py)
+                       "hist": [[us, n] for us, n in enumerate(rtt.rtt_hist) if n]},
         }

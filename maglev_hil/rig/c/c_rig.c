@@ -265,6 +265,7 @@ int main(int argc, char **argv)
     uint32_t errors[MP_NUM_REASONS];
     char trip[32];
     char overvoltage[16];
+    static char hist_list[(RTT_BINS + 1) * 26]; /* "[20000, 4294967295], " per bin, at most */
     char stall_list[32 * 16];
 
     if (argc != 10) {
@@ -402,6 +403,16 @@ int main(int argc, char **argv)
                                      i ? ", " : "", stall_at_ms[i]);
         }
     }
+    { /* the non-empty 1 us bins, [us, count] each, so that runs can be pooled */
+        size_t i, used = 0;
+        hist_list[0] = '\0';
+        for (i = 0; i <= RTT_BINS; ++i) {
+            if (!rtt_hist[i] || used + 32 > sizeof hist_list) continue;
+            used += (size_t)snprintf(hist_list + used, sizeof hist_list - used, "%s[%lu, %lu]",
+                                     used ? ", " : "", (unsigned long)i,
+                                     (unsigned long)rtt_hist[i]);
+        }
+    }
     if (cfg.overvoltage_mv == MP_OVERVOLTAGE_NONE) strcpy(overvoltage, "null");
     else snprintf(overvoltage, sizeof overvoltage, "%u", (unsigned)cfg.overvoltage_mv);
     if (rig.tripped) {
@@ -413,7 +424,8 @@ int main(int argc, char **argv)
            "\"watchdog_ms\": %u, \"overvoltage_mv\": %s, \"watchdog_trips\": %lu, \"watchdog_trip_s\": %s, "
            "\"missed_commands\": %lu, \"stale_commands\": %lu, \"frames\": %lu}, "
            "\"link\": {\"frames_sent\": %lu, \"unsent\": %lu, \"messages_in\": %lu, "
-           "\"rtt_us\": {\"p50\": %.1f, \"p99\": %.1f, \"max\": %.1f, \"n\": %lu}, "
+           "\"rtt_us\": {\"p50\": %.1f, \"p99\": %.1f, \"max\": %.1f, \"n\": %lu, "
+           "\"hist\": [%s]}, "
            "\"bad_frames\": {\"bad_crc\": %lu, \"bad_length\": %lu, \"unknown_type\": %lu, "
            "\"bad_field\": %lu, \"counter_repeat\": %lu, \"counter_jump\": %lu}}, "
            "\"loop\": {\"cycles\": %lu, \"stalls\": %lu, \"stall_at_ms\": [%s]}}\n",
@@ -424,7 +436,7 @@ int main(int argc, char **argv)
            (unsigned long)rig.missed_commands, (unsigned long)rig.stale_commands,
            (unsigned long)frames_sent, (unsigned long)frames_sent, (unsigned long)unsent,
            (unsigned long)rx.received, rtt_quantile(0.5), rtt_quantile(0.99),
-           (double)rtt_max / 1e3, (unsigned long)rtt_n, (unsigned long)rx.errors[1], (unsigned long)rx.errors[2],
+           (double)rtt_max / 1e3, (unsigned long)rtt_n, hist_list, (unsigned long)rx.errors[1], (unsigned long)rx.errors[2],
            (unsigned long)rx.errors[3], (unsigned long)rx.errors[4], (unsigned long)rx.errors[5],
            (unsigned long)rx.errors[6], (unsigned long)k, (unsigned long)stalls, stall_list);
     fflush(stdout);
