@@ -16,8 +16,7 @@ def _run(hist: list[list[int]], mx: float) -> dict:
 
 def test_rounds_are_pooled_from_their_histograms():
     """Two rounds, 100 round trips of 100 us and 1 of 5000 us, then 99 of 200 us: pooled,
-    the median is the first round's bin and the p99 the second one's (the rounds' own p99s
-    are 5000 and 200 us)."""
+    the median is the first round's bin, the p99 the second one's, the max the first's."""
     a = _run([[99, 100], [4999, 1]], 4999.5)
     b = _run([[199, 99]], 199.9)
     p = bench_link.pooled([a, b])
