@@ -57,6 +57,17 @@ def default_cpu() -> int | None:
         return None
 
 
+def rig_cpu() -> int | None:
+    """The CPU a rig process (`maglev-hil rig`, its C harness and plant) takes by default:
+    the first one this process may use when there are two or more, so that it never shares
+    the host loop's (`default_cpu`, the last): two SCHED_FIFO jobs on one CPU starve each
+    other. On one CPU, that one."""
+    try:
+        return min(os.sched_getaffinity(0))
+    except (AttributeError, OSError, ValueError):
+        return None
+
+
 @dataclass
 class RealtimeSession:
     steps: list[Step] = field(default_factory=list)
@@ -154,7 +165,7 @@ def preflight_latency(duration_s: float = 0.5, period_s: float = 1e-3,
                       sleep: Callable[[float], None] = time.sleep) -> float:
     """The worst wake-up latency, in seconds, of the loop's own wait over `duration_s`.
 
-    Runs `loop.Scheduler` (sleep until `spin_ns` before each deadline, then spin; default:
+    Runs `scheduler.Scheduler` (sleep until `spin_ns` before each deadline, then spin; default:
     the loop's `DEFAULT_SPIN_NS`) on the calling thread for round(duration_s / period_s)
     periods, doing nothing between wake-ups, and returns max(wake - deadline), as the loop
     records it, in seconds (>= 0). Call it after `setup_realtime`, so it is measured under the
@@ -162,7 +173,7 @@ def preflight_latency(duration_s: float = 0.5, period_s: float = 1e-3,
     (seconds) are injectable for tests. ValueError for a non-positive or non-finite duration
     or period, or a negative spin.
     """
-    from maglev_hil.loop import DEFAULT_SPIN_NS, Scheduler  # the loop's wait, not a copy
+    from maglev_hil.scheduler import DEFAULT_SPIN_NS, Scheduler  # the loop's wait, not a copy
 
     if not (math.isfinite(duration_s) and duration_s > 0.0):
         raise ValueError(f"duration_s must be a finite number > 0, got {duration_s}")

@@ -15,10 +15,11 @@ from maglev_hil.control import build_controller, build_estimator
 from maglev_hil.control.estimators import DirtyDerivative, KalmanEstimator
 from maglev_hil.control.ppi import Predictor
 from maglev_hil.logging import Recorder, sink_for_path
-from maglev_hil.loop import ControlLoop, Scheduler, TimingRecord
+from maglev_hil.loop import ControlLoop, TimingRecord
 from maglev_hil.plant import PlantParams, hold_input, input_gain_at
 from maglev_hil.records import FLAG_FINAL, FLAG_FRAME
 from maglev_hil.safety import SafetyConfig, Supervisor
+from maglev_hil.scheduler import Scheduler
 from maglev_hil.sim import RunSpec, simulate
 from maglev_hil.transport import LinkLostError, TransportOptions, create_transport
 from maglev_hil.transport.virtual import VirtualTransport
