@@ -204,6 +204,41 @@ def check_safety_fits(sc: SafetyConfig, plant: PlantConfig, period_s: float,
                           f"watchdog of {rig_watchdog_s * 1e3:g} ms ({limit})")
 
 
+#: The hold input u* with as much again for control: what the safety limits and the
+#: controller's output clamp must admit (`check_controller_fits`).
+HOLD_MARGIN = 1.0
+
+
+def check_controller_fits(sc: SafetyConfig, cc: Any, plant: PlantConfig) -> None:
+    """Refuse a controller the safety limits would fault on its own output (ConfigError,
+    one line): the controller's output clamp (its config's u_min / u_max, else the plant's
+    input bounds) must lie within [min_v, max_v], since an output beyond them is a fault,
+    not a clamp; and the clamp must admit the plant's hold input u* times (1 + HOLD_MARGIN),
+    with the sign of u*, so the controller can hold the disc at the set point and still
+    correct (e.g. `max_v: 0.1` with the default controller, whose clamp is the plant's
+    +-10 V, is refused here instead of faulting at cycle 0)."""
+    from maglev_hil.plant import hold_input
+
+    p, where = plant.params, sc.source
+    lo = p.u_min if cc.u_min is None else cc.u_min
+    hi = p.u_max if cc.u_max is None else cc.u_max
+    for key, bound, ckey, outside in (("voltage.min_v", sc.min_v, "u_min", lo < sc.min_v),
+                                      ("voltage.max_v", sc.max_v, "u_max", hi > sc.max_v)):
+        if outside:
+            clamp = (f"{ckey} in {cc.source}" if getattr(cc, ckey) is not None
+                     else f"the plant's input bounds, {plant.source}")
+            raise ConfigError(f"{where}: {key}: {bound:g} V is inside the controller's output "
+                              f"clamp [{lo:g}, {hi:g}] V ({clamp}): an output the controller "
+                              "may give would be a safety fault; widen the limit or narrow "
+                              "the controller's u_min / u_max")
+    need = hold_input(p) * (1.0 + HOLD_MARGIN)
+    if not lo <= need <= hi:
+        raise ConfigError(f"{cc.source}: u_{'max' if need > 0 else 'min'}: the output clamp "
+                          f"[{lo:g}, {hi:g}] V does not admit {need:.4g} V, the plant's hold "
+                          f"input u* = {hold_input(p):.4g} V ({plant.source}) with "
+                          f"{HOLD_MARGIN:.0%} margin: the disc cannot be held")
+
+
 @dataclass(frozen=True)
 class Fault:
     kind: FaultKind

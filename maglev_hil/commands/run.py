@@ -46,7 +46,13 @@ from maglev_hil.rig.injections import (
     parse_injections,
     rig_side,
 )
-from maglev_hil.safety import DEFAULT_SAFETY, Supervisor, check_safety_fits, load_safety
+from maglev_hil.safety import (
+    DEFAULT_SAFETY,
+    Supervisor,
+    check_controller_fits,
+    check_safety_fits,
+    load_safety,
+)
 from maglev_hil.telemetry import TelemetryOptionError, add_telemetry_arguments, telemetry_sinks
 from maglev_hil.transport import (
     BACKENDS,
@@ -277,8 +283,10 @@ def _build(args: argparse.Namespace) -> _Parts | int:
         return fail(str(exc), exitcodes.TRANSPORT_ERROR)
     try:  # the host must notice a silent rig no later than the rig's own watchdog does
         check_safety_fits(sc, pc, period_s, transport.watchdog_s)
+        check_controller_fits(sc, cc, pc)
     except ConfigError as exc:
         return fail(str(exc))
+    transport.max_command_v = max(abs(sc.min_v), abs(sc.max_v))  # against the rig's limit
     sinks: list[Sink] = []
     if args.log is not None:
         try:
@@ -440,6 +448,8 @@ def _run(args: argparse.Namespace, stop: _Stop) -> int:
         if not stop.reason and not args.dry_run:
             transport.arm()
             armed = True
+            for line in transport.warnings:
+                print(f"maglev-hil: warning: {line}", file=sys.stderr, flush=True)
     except TransportError as exc:
         _abandon(rt, transport, recorder)
         return fail(str(exc), exitcodes.TRANSPORT_ERROR)

@@ -242,6 +242,9 @@ class Transport(ABC):
         self._last_seq = -1
         self._last_rx_ns = 0
         self.info: RigInfo | None = None
+        #: What the host should hear about the rig before the run (one line each, printed
+        #: by the main job after arming): e.g. a rig with no overvoltage limit
+        self.warnings: list[str] = []
 
     # -- lifecycle -------------------------------------------------------------------------
     def open(self) -> RigInfo:
@@ -362,6 +365,9 @@ class Transport(ABC):
     # -- backend hooks -----------------------------------------------------------------------
     #: True for a backend that steps its plant one period per read, as fast as it goes
     free_run = False
+    #: The largest |coil voltage| the host may command (the safety limits), set by the main
+    #: job: a wire transport refuses to arm a rig whose overvoltage limit is below it
+    max_command_v: float | None = None
     #: The rig's command watchdog as the host knows it (SPEC.md §5: 5 ms unless set)
     watchdog_s = WATCHDOG_DEFAULT_MS * 1e-3
 

@@ -131,7 +131,7 @@ class CanTransport(WireTransport):
         if opts.url and "channel" not in config:
             config["channel"] = opts.url
         return cls(config, node, opts.period_s, config_path, context, watchdog_ms=watchdog_ms,
-                   command_limits_v=driver_bounds(opts.plant))
+                   command_limits_v=driver_bounds(opts.plant), plant=opts.plant)
 
     # -- the link ---------------------------------------------------------------------------
     def _new_decoder(self) -> Any:

@@ -88,7 +88,7 @@ class SerialTransport(WireTransport):
         if not opts.url:
             raise ValueError("--transport serial needs --port PATH or URL")
         return cls(opts.url, baud, opts.period_s, watchdog_ms=watchdog_ms,
-                   command_limits_v=driver_bounds(opts.plant))
+                   command_limits_v=driver_bounds(opts.plant), plant=opts.plant)
 
     # -- the link ---------------------------------------------------------------------------
     def _new_decoder(self) -> Any:

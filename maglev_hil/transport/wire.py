@@ -46,10 +46,12 @@ from abc import abstractmethod
 from collections import Counter
 from typing import Any
 
+from firmware_protocol import OVERVOLTAGE_NONE, STATUS_PERIOD_MS, SensorStatus
 from maglev_hil import rig_faults
 from maglev_hil.argtypes import bounded_int
 from maglev_hil.transport.base import (
     DriveCommand,
+    LinkLostError,
     RigInfo,
     SensorSample,
     Transport,
@@ -58,6 +60,7 @@ from maglev_hil.transport.base import (
     rig_summary,
 )
 from maglev_hil.transport.codec import (
+    BEYOND_M,
     VOLTAGE_STEP_V,
     WATCHDOG_MAX_MS,
     WATCHDOG_MIN_MS,
@@ -77,6 +80,7 @@ from maglev_hil.transport.codec import (
     version_line,
     volts_on_wire,
 )
+from maglev_hil.transport.plausibility import Bounds, FrameChecks, period_error
 from maglev_hil.transport.virtual import watchdog_ms_for
 
 #: SPEC §5, host: a Control request is retried after 20 ms without a reply, 3 tries in all.
@@ -87,12 +91,18 @@ ARMED_FRAME_WAIT_S = 0.050
 #: Frames whose arrival times place the loop's deadlines, and the margin after them.
 PHASE_FRAMES = 16
 PHASE_MARGIN_NS = 20_000
+#: How long arm waits for a Status round received after SetWatchdog's or Arm's reply (a rig
+#: sends one every STATUS_PERIOD_MS; ten periods leave room for a stalled emulated rig).
+PAGES_WAIT_S = 10 * STATUS_PERIOD_MS * 1e-3
+#: The Status pages arm reads: 3 (the watchdog in force), 4 (session, owner), 5 (limits).
+_WATCHDOG_PAGE, _SESSION_PAGE, _LIMITS_PAGE = 3, 4, 5
 #: The rig's state as ControlReply / Status carry it (firmware_protocol.RigState).
 _IDLE, _ARMED, _FAULTED = 0, 1, 2
 _STATE_BITS = {_IDLE: 0, _ARMED: 0x1, _FAULTED: 0x2}
 _LATE_WINDOW = 200  # frames per window of the best-latency estimate (two windows kept)
 _REBASE_FRAMES = 3  # frames in a row this late: the latency itself changed
 _FAR = 1 << 62
+_UPPER_VALID = int(SensorStatus.UPPER_VALID)
 _SENSOR, _REPLY, _STATUS = (int(MsgType.SENSOR_FRAME), int(MsgType.CONTROL_REPLY),
                             int(MsgType.STATUS))
 
@@ -110,6 +120,11 @@ class _ArmedByAnother(TransportError):
     """Arm refused because another host's session runs (no Disarm follows: it is theirs)."""
 
 
+class ImplausibleLinkError(LinkLostError):
+    """The rig's frames break a plausibility rule (`transport.plausibility`), or it
+    restarted (a new boot epoch): the run ends as a lost link, exit status 4."""
+
+
 class WireTransport(Transport):
     """A rig behind a byte stream or a CAN bus (the backend moves the messages).
 
@@ -125,7 +140,8 @@ class WireTransport(Transport):
 
     def __init__(self, period_s: float = 1e-3, codec: HostCodec | None = None,
                  watchdog_ms: int | None = None,
-                 command_limits_v: tuple[float, float] | None = None) -> None:
+                 command_limits_v: tuple[float, float] | None = None,
+                 plant: Any = None) -> None:
         super().__init__()
         if not period_s > 0.0:
             raise ValueError(f"period_s must be positive, got {period_s}")
@@ -142,6 +158,7 @@ class WireTransport(Transport):
         self.rig_status: dict[str, Any] = {}  # the latest Status pages' fields
         self.run_watchdog_ms: int | None = None  # what SetWatchdog's reply put in force
         self.status_pages = 0
+        self._checks = FrameChecks(period_s, Bounds.of_plant(plant), BEYOND_M)
         self._decoder: Any = None
         self._reset_link()
 
@@ -162,6 +179,8 @@ class WireTransport(Transport):
         self._window_n = 0
         self._behind = 0  # frames in a row that landed later than the best latency predicts
         self._behind_rx = 0  # (each received on its own, not in one burst after a host stall)
+        self._page_n = [0] * 16  # Status pages received, by page (freshness marks)
+        self._collected: list[tuple[int, int]] | None = None  # (seq, rig us) while arming
 
     @staticmethod
     def add_wire_arguments(group: Any) -> None:
@@ -240,13 +259,9 @@ class WireTransport(Transport):
         codec = self.codec
         self._drain()  # what queued since open (the pre-flight check): not a reply's delay
         if self.rig_state == _IDLE:
-            wd = self._request(codec.control(Opcode.SET_WATCHDOG, self.watchdog_ms))
-            if wd is not None and wd.result == Result.OK and wd.value != self.watchdog_ms:
-                raise TransportError(f"{self.where}: the rig keeps a {wd.value} ms watchdog, "
-                                     f"not the {self.watchdog_ms} ms asked for; not arming")
-            if wd is not None and wd.result == Result.OK:
-                self.run_watchdog_ms = wd.value  # the session's (the rig's default after)
+            self._set_watchdog()
         reply = self._request(codec.arm_request())
+        mark = list(self._page_n)  # pages received from here on were sent after the Arm
         try:
             if reply is None:
                 raise TransportError(f"{self.where}: no reply to Arm")
@@ -260,22 +275,110 @@ class WireTransport(Transport):
                                      f"{self._refusal(reply)}") from None
             except ProtocolError as exc:
                 raise TransportError(f"{self.where}: bad Arm reply: {exc}") from None
-            self._await_armed(timeout_s)
+            self._await_armed(timeout_s, mark)
         except _ArmedByAnother:
             raise
         except TransportError:
-            # a late, lost or malformed reply may still have armed the rig for this host:
-            # Disarm, unless the rig's latest Status page names another host's session (on a
-            # shared bus a Disarm from here would end that host's run)
-            owner = self.rig_status.get("owner_tag", 0)
-            if not (self.rig_state == _ARMED and owner and owner != codec.tag):
-                with contextlib.suppress(TransportError):
-                    self._request(codec.control(Opcode.DISARM), tries=1)
-            codec.end_session()
+            self._disarm_failed_arm()
             raise
 
-    def _await_armed(self, timeout_s: float) -> None:
-        """After the Arm reply: the first armed frame, then the phase (`_lock_phase`)."""
+    def _set_watchdog(self) -> None:
+        """SetWatchdog, then a Status round sent after its reply: the watchdog in force must
+        be the one asked for (page 3), the rig's overvoltage limit at least the safety
+        limits (page 5), the rig's frame period the host's; TransportError (one line) if
+        not. Nothing is armed yet."""
+        asked = self.watchdog_ms
+        wd = self._request(self.codec.control(Opcode.SET_WATCHDOG, asked))
+        if wd is None:
+            raise TransportError(f"{self.where}: no reply to SetWatchdog({asked} ms) in "
+                                 f"{CONTROL_TRIES} tries of {CONTROL_TIMEOUT_S * 1e3:g} ms: the "
+                                 "watchdog in force is unknown; not arming")
+        if wd.result != Result.OK:
+            name = Result(wd.result).name if wd.result in set(Result) else str(wd.result)
+            raise TransportError(f"{self.where}: the rig answers SetWatchdog({asked} ms) with "
+                                 f"{name} (its watchdog in force: {wd.value} ms); not arming")
+        if wd.value != asked:
+            raise TransportError(f"{self.where}: the rig keeps a {wd.value} ms watchdog, "
+                                 f"not the {asked} ms asked for; not arming")
+        self.run_watchdog_ms = wd.value  # the session's (the rig's default after)
+        mark = list(self._page_n)
+        self._collected = []
+        try:
+            end = time.monotonic_ns() + int(PAGES_WAIT_S * 1e9)
+            while not (self._fresh_pages(mark, (_WATCHDOG_PAGE, _LIMITS_PAGE))
+                       and len(self._collected) >= PHASE_FRAMES):
+                self._next_frame(end, self._no_pages(mark, "SetWatchdog"))
+            frames = self._collected
+        finally:
+            self._collected = None
+        self._check_promises("after SetWatchdog")
+        if (why := period_error(frames, self.period_s)) is not None:
+            raise TransportError(f"{self.where}: {why}; not arming")
+
+    def _fresh_pages(self, mark: list[int], pages: tuple[int, ...]) -> bool:
+        """Whether each of `pages` came again since `mark` (a copy of `_page_n`)."""
+        n = self._page_n
+        return all(n[p] > mark[p] for p in pages)
+
+    def _no_pages(self, mark: list[int], after: str) -> str:
+        missing = [str(p) for p in (_WATCHDOG_PAGE, _LIMITS_PAGE) if self._page_n[p] <= mark[p]]
+        if not missing:
+            return f"fewer than {PHASE_FRAMES} frames within {PAGES_WAIT_S:g} s of {after}"
+        return (f"no Status page {' or '.join(missing)} within {PAGES_WAIT_S:g} s of {after}'s "
+                f"reply (a rig sends them every {STATUS_PERIOD_MS} ms): the watchdog and "
+                "limits in force are unknown; not arming")
+
+    def _check_promises(self, when: str) -> None:
+        """The watchdog in force (Status page 3) is the one asked for, and the rig's
+        overvoltage limit (page 5) admits the safety limits (`max_command_v`): a host allowed
+        to send what the rig refuses would fault it mid-run. No limit: a warning."""
+        st = self.rig_status
+        asked, wd = self.watchdog_ms, st.get("watchdog_ms")
+        if wd != asked:
+            raise TransportError(f"{self.where}: the rig's watchdog in force is {wd} ms "
+                                 f"(Status page 3, {when}), not the {asked} ms asked for "
+                                 "(another host's SetWatchdog?); not arming")
+        ov = st.get("overvoltage_mv")
+        need = self.max_command_v
+        if ov == OVERVOLTAGE_NONE:
+            line = (f"{self.where}: the rig reports no overvoltage limit (Status page 5): "
+                    "nothing on the rig stops a command beyond the host's safety limits")
+            if line not in self.warnings:
+                self.warnings.append(line)
+        elif ov is not None and need is not None and round(need * 1000) > ov:
+            raise TransportError(f"{self.where}: the rig's overvoltage limit is {ov / 1000:g} V "
+                                 f"(Status page 5, {when}), below the safety limit "
+                                 f"{need:g} V the host may command; not arming (narrow "
+                                 "voltage.min_v / max_v in the safety config)")
+
+    def _disarm_failed_arm(self) -> None:
+        """After an Arm that failed once sent: Disarm, unless another host owns the session.
+        With a session of its own (a check after the reply failed) the host disarms. Without
+        one (no reply, or a garbled one) it cannot tell whether the rig armed for it, so it
+        waits for a Status page 4 sent after the Arm exchange and disarms unless that page
+        names another owner; no page in PAGES_WAIT_S: it disarms (the rig would otherwise
+        stay armed for its watchdog's time with this host's session)."""
+        codec = self.codec
+        try:
+            if not codec.session:
+                mark = list(self._page_n)
+                end = time.monotonic_ns() + int(PAGES_WAIT_S * 1e9)
+                while (self._page_n[_SESSION_PAGE] <= mark[_SESSION_PAGE]
+                       and time.monotonic_ns() < end):
+                    self._pump((end - time.monotonic_ns()) * 1e-9)
+                owner = self.rig_status.get("owner_tag", 0)
+                if self._page_n[_SESSION_PAGE] > mark[_SESSION_PAGE] and owner not in (
+                        0, codec.tag):
+                    return  # another host's session: not ours to end
+            self._request(codec.control(Opcode.DISARM))
+        except TransportError:
+            pass  # best effort: the rig's watchdog acts
+        finally:
+            codec.end_session()
+
+    def _await_armed(self, timeout_s: float, mark: list[int]) -> None:
+        """After the Arm reply: the first armed frame, then the phase (`_lock_phase`) and
+        the checks of a Status round sent after the Arm."""
         wait_s = max(timeout_s, ARMED_FRAME_WAIT_S)
         end = time.monotonic_ns() + int(wait_s * 1e9)
         self._fresh = None
@@ -287,7 +390,7 @@ class WireTransport(Transport):
             if f.faulted:
                 raise TransportError(f"{self.where}: the rig faulted right after Arm: "
                                      f"{rig_faults.describe(self.rig_faults)}")
-        self._lock_phase(f)
+        self._lock_phase(f, mark)
         self._start_counting()
 
     def _next_frame(self, end_ns: int, why: str) -> SensorSample:
@@ -302,28 +405,44 @@ class WireTransport(Transport):
                 self._fresh = None
                 return f
 
-    def _lock_phase(self, first: SensorSample) -> None:
+    def _lock_phase(self, first: SensorSample, mark: list[int]) -> None:
         """Return when the loop, starting its deadlines one period from now, wakes just before
-        the rig's frames arrive: PHASE_FRAMES frames are answered at once with disabled
-        commands (0 V; they feed the watchdog) while their arrival times are taken; the
-        deadline goes PHASE_MARGIN_NS before the 10th percentile of the arrival phase. The
-        read then waits (in `select`, bounded by half a period) for the frame and answers it
-        the moment it lands; a rig that is late by up to half a period still makes its cycle."""
+        the rig's frames arrive: frames are answered at once with disabled commands (0 V;
+        they feed the watchdog) while their arrival times are taken, for PHASE_FRAMES frames
+        and until the Status pages 3 and 5 sent after the Arm came (`_check_promises`: a
+        third host's SetWatchdog between this host's and its Arm shows here); the rig's
+        frame period is checked on them. The deadline goes PHASE_MARGIN_NS before the 10th
+        percentile of the arrival phase of the last PHASE_FRAMES. The read then waits (in
+        `select`, bounded by half a period) for the frame and answers it the moment it
+        lands; a rig that is late by up to half a period still makes its cycle."""
         period = self.period_ns
         codec, send = self.codec, self._link_send
         send(codec.coil_command(first.seq, 0.0, 0.0, False))
         rx = [first.rx_ns]
-        while len(rx) < PHASE_FRAMES:
-            f = self._next_frame(time.monotonic_ns() + max(3 * period, 50_000_000),
-                                 "the rig went silent right after Arm")
-            send(codec.coil_command(f.seq, 0.0, 0.0, False))
-            if f.faulted:
-                raise TransportError(f"{self.where}: the rig faulted right after Arm: "
-                                     f"{rig_faults.describe(self.rig_faults)}")
-            if not f.armed:
-                raise TransportError(f"{self.where}: the rig dropped ARMED right after Arm "
-                                     f"(status 0x{f.status:x})")
-            rx.append(f.rx_ns)
+        self._collected = []
+        pages = (_WATCHDOG_PAGE, _LIMITS_PAGE)
+        end = time.monotonic_ns() + int(PAGES_WAIT_S * 1e9)
+        try:
+            while len(rx) < PHASE_FRAMES or not self._fresh_pages(mark, pages):
+                if time.monotonic_ns() >= end:
+                    raise TransportError(f"{self.where}: {self._no_pages(mark, 'Arm')}")
+                f = self._next_frame(time.monotonic_ns() + max(3 * period, 50_000_000),
+                                     "the rig went silent right after Arm")
+                send(codec.coil_command(f.seq, 0.0, 0.0, False))
+                if f.faulted:
+                    raise TransportError(f"{self.where}: the rig faulted right after Arm: "
+                                         f"{rig_faults.describe(self.rig_faults)}")
+                if not f.armed:
+                    raise TransportError(f"{self.where}: the rig dropped ARMED right after "
+                                         f"Arm (status 0x{f.status:x})")
+                rx.append(f.rx_ns)
+            frames = self._collected
+        finally:
+            self._collected = None
+        self._check_promises("after Arm")
+        if (why := period_error(frames, self.period_s)) is not None:
+            raise TransportError(f"{self.where}: {why}; not arming")
+        rx = rx[-PHASE_FRAMES:]
         r0 = rx[0]
         phases = sorted((a - r0) - round((a - r0) / period) * period for a in rx)
         target = r0 + phases[(len(phases) - 1) // 10] - PHASE_MARGIN_NS
@@ -371,6 +490,7 @@ class WireTransport(Transport):
         if not self._running:
             self._running = True
             self._lost0 = self._clock.lost
+            self._checks.reset()
 
     def _read_internal(self, deadline_ns: int, now_ns: int) -> SensorSample | None:
         if not self._running:  # a dry run: no arm; what queued before the first read is
@@ -481,11 +601,15 @@ class WireTransport(Transport):
             self.rig_state, self.rig_faults = page.state, page.faults
         elif isinstance(page, StatusSession):
             if self._boot_epoch is not None and page.boot_epoch != self._boot_epoch:
-                self._clock.reset()  # the rig restarted: its seq and clock start afresh
+                # SPEC §5: the rig restarted; its session is gone and the link is lost
+                raise ImplausibleLinkError(
+                    f"{self.where}: the rig restarted (boot epoch {self._boot_epoch} -> "
+                    f"{page.boot_epoch} in Status page 4): its session is gone, link lost")
             self._boot_epoch = page.boot_epoch
         for name in getattr(page, "__slots__", ()):
             if name != "counter":
                 self.rig_status[name] = getattr(page, name)
+        self._page_n[getattr(page, "PAGE", 15) & 15] += 1
 
     def _on_frame(self, frame: SensorFrame, rx_ns: int) -> None:
         seq8, ts, x1, x1b, status = self.codec.sample(frame)
@@ -517,10 +641,15 @@ class WireTransport(Transport):
         else:
             self._behind = 0
         self._fresh_arrival_ns = min(rx_ns, t_us * 1000 + best)  # when it landed
+        if self._collected is not None:
+            self._collected.append((seq, t_us))
         if not self._running:
             self._fresh = SensorSample(seq & 0xFFFF, t_us, x1, x1b, status,
                                        self.rig_faults if status & 0x2 else 0, rx_ns)
             return
+        why = self._checks.feed(t_us, x1, bool(status & _UPPER_VALID), rx_ns)
+        if why is not None:
+            raise ImplausibleLinkError(f"{self.where}: {why}")
         st.link_lost_frames = self._clock.lost - self._lost0
         if offset - best > self.period_ns // 2:  # late: behind what the best latency predicts
             st.late_frames += 1
