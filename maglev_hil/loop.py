@@ -252,12 +252,12 @@ class ControlLoop:
         nan = math.nan
         if sample is None:
             t_s = self.t_s
-            u = sup.limit(self.u_applied, dt_s, k, t_s) if sup.no_frame(k, t_s) else 0.0
+            u = sup.limit(self.u_applied, dt_s, k, t_s) if sup.no_frame(k, t_s, slot) else 0.0
             return nan, nan, nan, nan, u, 0
         self.seq = sample.seq
         self.t_s = t_s = sample.rig_time_us * 1e-6
         y = sample.x1_m
-        if not sup.check_frame(sample, t_in, k, t_s):
+        if not sup.check_frame(sample, t_in, k, t_s, slot):
             u = sup.limit(self.u_applied, dt_s, k, t_s)
             # a sample that tripped a fault was acted on; a stale one was not
             return y, nan, nan, nan, u, FLAG_FRAME if sup.fault is not None else 0

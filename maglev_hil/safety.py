@@ -9,8 +9,10 @@ It sits between controller and transport and checks, every cycle:
   itself). The age check is for real time only: in free-run the plant's clock, not the
   host's, is what counts, so the loop turns it off (`check_frame_age = False`) and a host
   pause can never change what the run computes;
-* the sensor timeout: `timeout_frames` consecutive cycles without a fresh frame (missing or
-  stale);
+* the sensor timeout: `timeout_s` of loop time without a usable frame (missing or stale),
+  counted in the loop's slots (skipped ones too), so a host that skips slots notices
+  silence no later than the rig's watchdog does: in real time slots are host time, in
+  free-run plant time;
 * the position envelope |x1| <= x1_max_m on the measured position;
 * the controller's output: NaN, or outside [min_v, max_v]. The controller already saturates
   to its own bounds with anti-windup, so an output beyond the safety bounds means the
@@ -91,7 +93,7 @@ class FaultKind(enum.IntEnum):
     SENSOR_INVALID = 3
     SENSOR_RANGE = 4
     SENSOR_STUCK = 5
-    SENSOR_TIMEOUT = 6  # no usable frame (missing or stale) for timeout_frames cycles
+    SENSOR_TIMEOUT = 6  # no usable frame (missing or stale) for timeout_s
     ENVELOPE = 7
     CONTROLLER_NAN = 8
     CONTROLLER_BOUNDS = 9
@@ -128,7 +130,7 @@ class SafetyConfig:
     stuck_tolerance_m: float = 0.5e-6
     stuck_drive_v: float = 5.0e-5
     max_frame_age_s: float = 0.003
-    timeout_frames: int = 4
+    timeout_s: float = 0.004
     source: str = "<defaults>"
 
 
@@ -145,7 +147,7 @@ SAFETY_SCHEMA: Schema = {
         "stuck_tolerance_m": (float, non_negative, 0.5e-6),
         "stuck_drive_v": (float, positive, 5.0e-5),
         "max_frame_age_s": (float, positive, 0.003),
-        "timeout_frames": (int, lambda v: None if v >= 1 else "must be >= 1", 4),
+        "timeout_s": (float, positive, 0.004),
     },
 }
 
@@ -155,7 +157,11 @@ DEFAULT_SAFETY = CONFIG_DIR / "safety" / "default.yaml"
 def load_safety(path: str | Path) -> SafetyConfig:
     """The safety limits of a YAML file (ConfigError: one line naming file and key)."""
     where = str(path)
-    d = _validate(read_yaml(path), SAFETY_SCHEMA, where)
+    raw = read_yaml(path)
+    if isinstance(raw, dict) and "timeout_frames" in (raw.get("sensor") or {}):
+        raise ConfigError(f"{where}: sensor.timeout_frames: replaced by sensor.timeout_s, a "
+                          "time in seconds (the old 4 cycles at 1 kHz: timeout_s: 0.004)")
+    d = _validate(raw, SAFETY_SCHEMA, where)
     v, s = d["voltage"], d["sensor"]
     if not v["min_v"] <= SAFE_V <= v["max_v"] or not v["min_v"] < v["max_v"]:
         raise ConfigError(f"{where}: voltage.max_v: need min_v < max_v and the safe value "
@@ -164,7 +170,7 @@ def load_safety(path: str | Path) -> SafetyConfig:
         raise ConfigError(f"{where}: position.x1_max_m: must be <= sensor.range_m")
     return SafetyConfig(v["min_v"], v["max_v"], v["slew_v_per_s"], d["position"]["x1_max_m"],
                         s["range_m"], s["stuck_s"], s["stuck_tolerance_m"], s["stuck_drive_v"],
-                        s["max_frame_age_s"], s["timeout_frames"], where)
+                        s["max_frame_age_s"], s["timeout_s"], where)
 
 
 def check_safety_fits(sc: SafetyConfig, plant: PlantConfig, period_s: float,
@@ -172,9 +178,9 @@ def check_safety_fits(sc: SafetyConfig, plant: PlantConfig, period_s: float,
     """Refuse safety limits wider than what lies below them (ConfigError, one line naming
     the safety file and key): [min_v, max_v] inside the plant's input bounds and the wire's
     voltage range, x1_max_m inside the plant's envelope, and the host's sensor timeout
-    (timeout_frames cycles of period_s) no longer than the rig's watchdog, so the host notices
-    silence no later than the rig does; and sensor.range_m inside the positions the wire
-    carries as valid readings (firmware_protocol.POSITION_RANGE_M).
+    (timeout_s, rounded up to whole periods of period_s) no longer than the rig's watchdog,
+    so the host notices silence no later than the rig does; and sensor.range_m inside the
+    positions the wire carries as valid readings (firmware_protocol.POSITION_RANGE_M).
     """
     where, p, pfile = sc.source, plant.params, plant.source
     if sc.min_v < p.u_min:
@@ -194,14 +200,14 @@ def check_safety_fits(sc: SafetyConfig, plant: PlantConfig, period_s: float,
     if sc.x1_max_m > plant.envelope.x1_m:
         raise ConfigError(f"{where}: position.x1_max_m: {sc.x1_max_m:g} m is wider than the "
                           f"plant's envelope.x1_m {plant.envelope.x1_m:g} m ({pfile})")
-    timeout_s = sc.timeout_frames * period_s
+    timeout_s = timeout_slots(sc.timeout_s, period_s) * period_s
     if timeout_s > rig_watchdog_s * (1.0 + 1e-9):
-        most = math.floor(rig_watchdog_s / period_s * (1.0 + 1e-9))
-        limit = (f"at most {most} at this rate" if most >= 1 else
-                 "the loop period itself is longer than the watchdog")
-        raise ConfigError(f"{where}: sensor.timeout_frames: {sc.timeout_frames} cycles of "
-                          f"{period_s * 1e3:g} ms = {timeout_s * 1e3:g} ms exceed the rig's "
-                          f"watchdog of {rig_watchdog_s * 1e3:g} ms ({limit})")
+        limit = ("the loop period itself is longer than the watchdog"
+                 if period_s > rig_watchdog_s * (1.0 + 1e-9) else
+                 f"at most {rig_watchdog_s:g}")
+        raise ConfigError(f"{where}: sensor.timeout_s: {sc.timeout_s:g} s ({timeout_s * 1e3:g} "
+                          f"ms in periods of {period_s * 1e3:g} ms) exceeds the rig's watchdog "
+                          f"of {rig_watchdog_s * 1e3:g} ms ({limit})")
 
 
 #: The hold input u* with as much again for control: what the safety limits and the
@@ -211,7 +217,7 @@ HOLD_MARGIN = 1.0
 
 def check_controller_fits(sc: SafetyConfig, cc: Any, plant: PlantConfig) -> None:
     """Refuse a controller the safety limits would fault on its own output (ConfigError,
-    one line): the controller's output clamp (its config's u_min / u_max, else the plant's
+    one line): the controller's output clamp (its config's output.u_min / u_max, else the plant's
     input bounds) must lie within [min_v, max_v], since an output beyond them is a fault,
     not a clamp; and the clamp must admit the plant's hold input u* times (1 + HOLD_MARGIN),
     with the sign of u*, so the controller can hold the disc at the set point and still
@@ -225,18 +231,23 @@ def check_controller_fits(sc: SafetyConfig, cc: Any, plant: PlantConfig) -> None
     for key, bound, ckey, outside in (("voltage.min_v", sc.min_v, "u_min", lo < sc.min_v),
                                       ("voltage.max_v", sc.max_v, "u_max", hi > sc.max_v)):
         if outside:
-            clamp = (f"{ckey} in {cc.source}" if getattr(cc, ckey) is not None
+            clamp = (f"output.{ckey} in {cc.source}" if getattr(cc, ckey) is not None
                      else f"the plant's input bounds, {plant.source}")
             raise ConfigError(f"{where}: {key}: {bound:g} V is inside the controller's output "
                               f"clamp [{lo:g}, {hi:g}] V ({clamp}): an output the controller "
                               "may give would be a safety fault; widen the limit or narrow "
-                              "the controller's u_min / u_max")
+                              "the controller's output.u_min / u_max")
     need = hold_input(p) * (1.0 + HOLD_MARGIN)
     if not lo <= need <= hi:
-        raise ConfigError(f"{cc.source}: u_{'max' if need > 0 else 'min'}: the output clamp "
+        raise ConfigError(f"{cc.source}: output.u_{'max' if need > 0 else 'min'}: the output clamp "
                           f"[{lo:g}, {hi:g}] V does not admit {need:.4g} V, the plant's hold "
                           f"input u* = {hold_input(p):.4g} V ({plant.source}) with "
                           f"{HOLD_MARGIN:.0%} margin: the disc cannot be held")
+
+
+def timeout_slots(timeout_s: float, period_s: float) -> int:
+    """The sensor timeout in whole loop periods (rounded up, at least one)."""
+    return max(1, math.ceil(timeout_s / period_s - 1e-9))
 
 
 @dataclass(frozen=True)
@@ -264,8 +275,12 @@ class Supervisor:
     """
 
     def __init__(self, cfg: SafetyConfig,
-                 rig_watchdog_s: float = RIG_WATCHDOG_DEFAULT_S) -> None:
+                 rig_watchdog_s: float = RIG_WATCHDOG_DEFAULT_S,
+                 period_s: float = 1e-3) -> None:
         self.cfg = cfg
+        self.period_s = period_s
+        self._timeout_slots = timeout_slots(cfg.timeout_s, period_s)
+        self._ok_slot = -1  # the slot of the last usable frame
         self.rig_watchdog_s = rig_watchdog_s
         self.last_command_ns = 0
         self.command_gap_ns = 0
@@ -321,8 +336,10 @@ class Supervisor:
         self.u_prev = SAFE_V
 
     # -- checks --------------------------------------------------------------------------------
-    def check_frame(self, frame: SensorSample, now_ns: int, cycle: int, t_s: float) -> bool:
-        """Validate a new frame; False (and a latched fault) if it must not be used."""
+    def check_frame(self, frame: SensorSample, now_ns: int, cycle: int, t_s: float,
+                    slot: int | None = None) -> bool:
+        """Validate a new frame; False (and a latched fault) if it must not be used.
+        `slot`: the loop's slot of this cycle (skipped slots count; default: the cycle)."""
         c = self.cfg
         y = frame.x1_m
         if frame.faulted:
@@ -346,7 +363,7 @@ class Supervisor:
             # too old to act on (the host stalled after receiving it): not used, and it
             # counts toward the sensor timeout like a missing frame; one stall is not a fault
             self.stale_frames += 1
-            self.no_frame(cycle, t_s)
+            self.no_frame(cycle, t_s, slot)
             return False
         elif not -c.x1_max_m <= y <= c.x1_max_m:
             self.trip(FaultKind.ENVELOPE, cycle, t_s,
@@ -365,6 +382,7 @@ class Supervisor:
         if self.state is State.FAULT:
             return False
         self._missed = 0
+        self._ok_slot = cycle if slot is None else slot
         return True
 
     def _end_block(self, cycle: int, t_s: float) -> None:
@@ -382,12 +400,15 @@ class Supervisor:
         self._block_sum = 0.0
         self._block_n = 0
 
-    def no_frame(self, cycle: int, t_s: float) -> bool:
-        """A cycle without a usable frame; False once `timeout_frames` in a row had none."""
+    def no_frame(self, cycle: int, t_s: float, slot: int | None = None) -> bool:
+        """A cycle without a usable frame; False once timeout_s of slots (skipped ones
+        too; `slot` default: the cycle) passed since the last usable frame's."""
         self._missed += 1
-        if self._missed >= self.cfg.timeout_frames:
+        n = (cycle if slot is None else slot) - self._ok_slot
+        if n >= self._timeout_slots:
             self.trip(FaultKind.SENSOR_TIMEOUT, cycle, t_s,
-                      f"sensor timeout: no fresh frame for {self._missed} cycles")
+                      f"sensor timeout: no fresh frame for {n * self.period_s * 1e3:g} ms "
+                      f"({n} periods, {self._missed} cycles run)")
         return self.state is not State.FAULT
 
     def limit(self, u: float, dt_s: float, cycle: int, t_s: float) -> float:

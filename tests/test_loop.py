@@ -483,7 +483,7 @@ def test_a_link_lost_mid_run_ends_it_as_a_link_error_after_the_safe_command(plan
     tr = _LinkDiesAt(plant_cfg, 100)
     tr.open()
     tr.arm()
-    sup = Supervisor(SafetyConfig(timeout_frames=4))
+    sup = Supervisor(SafetyConfig(timeout_s=0.004))
     loop = ControlLoop(tr, build_estimator(cc, plant_cfg), build_controller(cc, plant_cfg),
                        sup, Rows(), 1e-3, 1000, free_run=True)
     res = loop.run()
@@ -571,7 +571,7 @@ def test_over_a_pty_the_estimator_is_told_the_command_as_the_wire_carries_it(pla
         est = _Told(build_estimator(cc, plant_cfg))
         mem = Rows()
         loop = ControlLoop(tr, est, build_controller(cc, plant_cfg, estimator=est.inner),
-                           Supervisor(SafetyConfig(max_frame_age_s=0.1, timeout_frames=200)),
+                           Supervisor(SafetyConfig(max_frame_age_s=0.1, timeout_s=0.2)),
                            mem, 1e-3, 1000)
         loop.run()
         tr.close()

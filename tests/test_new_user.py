@@ -179,7 +179,7 @@ def test_version_matches_the_package():
 
 def test_a_safety_config_wider_than_the_plant_or_the_watchdog_exits_2(tmp_path: Path):
     for name, text in (("volts", "voltage: {max_v: 1.0e6}\n"),
-                       ("blind", "sensor: {timeout_frames: 1000000}\n"),
+                       ("blind", "sensor: {timeout_s: 1000.0}\n"),
                        ("envelope", "position: {x1_max_m: 0.02}\n")):
         f = tmp_path / f"{name}.yaml"
         f.write_text(text)

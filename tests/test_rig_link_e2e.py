@@ -114,7 +114,7 @@ def test_host_and_rig_over_slcan_across_processes(tmp_path, resting_rig_plant):
     even the 250 ms watchdog (CI, a fresh clone). What rate slcan sustains is timing:
     tools/bench_link.py measures it."""
     safety = tmp_path / "shared-500hz.yaml"  # the shared machine's, in 2 ms cycles
-    safety.write_text("sensor:\n  max_frame_age_s: 0.1\n  timeout_frames: 100\n")
+    safety.write_text("sensor:\n  max_frame_age_s: 0.1\n  timeout_s: 0.2\n")
     proc, out, rig, hlog, _ = _run_pair(
         ["--slcan-pty", "--plant", str(resting_rig_plant), "--rate-hz", "500"],
         ["--duration", "10", "--watchdog-ms", "250", "--safety", str(safety), "--rate-hz",
@@ -214,7 +214,7 @@ def test_a_rig_killed_mid_run_is_seen_and_the_host_exits_4(tmp_path, resting_rig
 
 def test_a_silent_rig_is_a_sensor_timeout_within_its_cycles(tmp_path, resting_rig_plant):
     """The rig alive, its link silent for 1 s (a cable cut on the rig's side): a sensor
-    timeout after the safety file's 200 cycles, exit 3."""
+    timeout after the safety file's 200 ms (200 slots of 1 ms, skipped ones too), exit 3."""
     proc, out, rig, hlog, _ = _run_pair(["--pty", "--plant", str(resting_rig_plant),
                                          "--silent", "1000@3000"],
                                         ["--duration", "10", *SHARED], "serial", tmp_path)
@@ -223,7 +223,7 @@ def test_a_silent_rig_is_a_sensor_timeout_within_its_cycles(tmp_path, resting_ri
     assert fault["kind"] == "sensor_timeout", fault
     h = load_log(hlog)
     used = np.flatnonzero(h["flags"] & records.FLAG_FRAME)
-    assert h["cycle"][-2] - h["cycle"][used[-1]] == 200  # the last row is the final command
+    assert h["slot"][-2] - h["slot"][used[-1]] == 200  # the last row is the final command
     # silent from frame 3000 after the Arm: 3 s of rig time into the armed run
     assert 2.90 <= _armed_run_s(hlog) < 3.00
 
@@ -340,7 +340,7 @@ def test_a_second_host_is_refused_arm_on_a_shared_bus_and_the_first_run_goes_on(
     250 ms watchdog; the refusal is the same at any rate. The paper's (15): the tuned
     configs declare their uncertainty at 1 ms, and the pre-arm check refuses them at 4 ms."""
     safety = tmp_path / "shared-250hz.yaml"  # the shared machine's, in 4 ms cycles
-    safety.write_text("sensor:\n  max_frame_age_s: 0.1\n  timeout_frames: 50\n")
+    safety.write_text("sensor:\n  max_frame_age_s: 0.1\n  timeout_s: 0.2\n")
     first, rig, second, out = _first_and_second(
         "can", ["--slcan-pty", "--hosts", "2", "--plant", str(resting_rig_plant),
                 "--rate-hz", "250"], 2,

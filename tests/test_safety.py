@@ -13,6 +13,7 @@ import os
 import signal
 import subprocess
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -22,7 +23,7 @@ from loop_helpers import load_log, run_json
 
 from firmware_protocol import CoilCommand, FieldRangeError
 from maglev_hil import exitcodes
-from maglev_hil.config import CONFIG_DIR, DEFAULT_PLANT, ConfigError, load_plant
+from maglev_hil.config import CONFIG_DIR, DEFAULT_PLANT, ConfigError, load_controller, load_plant
 from maglev_hil.records import FLAG_FINAL, FLAG_FRAME
 from maglev_hil.safety import (
     DEFAULT_SAFETY,
@@ -32,6 +33,7 @@ from maglev_hil.safety import (
     SafetyConfig,
     State,
     Supervisor,
+    check_controller_fits,
     check_safety_fits,
     load_safety,
 )
@@ -96,17 +98,35 @@ def test_injected_fault_is_safe_on_the_cycle_it_is_detected(tmp_path: Path, inje
     _check_commands(log)
 
 
-def test_controller_beyond_the_safety_bounds_faults_on_its_first_cycle(tmp_path: Path):
-    """Gains (13) start at 0.13 V (implicit law): beyond a 0.1 V bound that is a fault."""
+def test_a_controller_clamp_beyond_the_safety_bounds_is_a_config_error(tmp_path: Path):
+    """Safety bounds of +-0.1 V inside the controller's clamp (the plant's +-10 V): the
+    controller may give what the supervisor faults on (it did, at cycle 0, exit 3), so the
+    pre-run check refuses it: one line, exit 2, nothing run (issue 16)."""
     safety = tmp_path / "tight.yaml"
     safety.write_text("voltage: {min_v: -0.1, max_v: 0.1}\n")
-    rc, out, err = run_json(["--transport", "virtual", "--free-run", "--duration", "1",
-                             "--controller", str(CONFIG_DIR / "controllers" / "ft_ppi_sim.yaml"),
-                             "--safety", str(safety)])
-    assert rc == exitcodes.SAFETY_FAULT
-    assert out["safety"]["faults"][0]["kind"] == "controller_bounds"
-    assert out["safety"]["faults"][0]["cycle"] == 0
-    assert "outside [-0.1, 0.1] V" in err
+    r = subprocess.run([sys.executable, "-m", "maglev_hil", "--transport", "virtual",
+                        "--free-run", "--duration", "1", "--json", "--controller",
+                        str(CONFIG_DIR / "controllers" / "ft_ppi_sim.yaml"),
+                        "--safety", str(safety)], capture_output=True, text=True, timeout=120)
+    assert r.returncode == exitcodes.BAD_INPUT and r.stdout == ""
+    err = r.stderr
+    [line] = [ln for ln in err.splitlines() if ln.strip()]
+    assert line.startswith(f"maglev-hil: error: {safety}: voltage.min_v: -0.1 V is inside "
+                           "the controller's output clamp [-10, 10] V"), err
+
+
+def test_a_controller_clamp_that_cannot_hold_the_disc_is_a_config_error(tmp_path: Path):
+    """A clamp within the safety bounds but below twice the hold input u* = 0.01219 V."""
+    d = yaml.safe_load((CONFIG_DIR / "controllers" / "ppi.yaml").read_text(encoding="utf-8"))
+    d["output"] = {"u_min": -0.1, "u_max": 0.02}
+    cfile = tmp_path / "weak.yaml"
+    cfile.write_text(yaml.safe_dump(d), encoding="utf-8")
+    cc = load_controller(cfile)
+    with pytest.raises(ConfigError, match=r"output.u_max: the output clamp \[-0.1, 0.02\] V does "
+                                          r"not admit 0.02439 V, the plant's hold input"):
+        check_controller_fits(SafetyConfig(), cc, PLANT)
+    check_controller_fits(SafetyConfig(min_v=-0.1, max_v=0.1),
+                          replace(cc, u_max=0.05), PLANT)
 
 
 def test_slew_limit_clamps_and_counts(tmp_path: Path):
@@ -135,7 +155,7 @@ def test_supervisor_units_stale_frame_range_and_latch():
     assert not sup.check_frame(_frame(0.001, rx_ns=0), 10_000_000, 1, 0.001)
     assert sup.fault is None and sup.stale_frames == 1
     assert sup.check_frame(_frame(0.0011, rx_ns=0), 1_000_000, 2, 0.002)  # resets the count
-    n = SafetyConfig().timeout_frames
+    n = round(SafetyConfig().timeout_s / 1e-3)  # periods of 1 ms
     for k in range(3, 3 + n):
         sup.check_frame(_frame(0.001, rx_ns=0), 10_000_000, k, k * 1e-3)
     assert sup.fault.kind is FaultKind.SENSOR_TIMEOUT and sup.fault.cycle == 3 + n - 1
@@ -351,8 +371,8 @@ def test_the_shipped_safety_config_fits_the_shipped_plant_at_1_khz():
     ("voltage: {max_v: 1.0e6}\n", "voltage.max_v", "input.u_max"),
     ("voltage: {min_v: -12.0}\n", "voltage.min_v", "input.u_min"),
     ("position: {x1_max_m: 0.02}\n", "position.x1_max_m", "envelope.x1_m"),
-    ("sensor: {timeout_frames: 1000000}\n", "sensor.timeout_frames", "watchdog of 5 ms"),
-    ("sensor: {timeout_frames: 6}\n", "sensor.timeout_frames", "at most 5"),
+    ("sensor: {timeout_s: 1000.0}\n", "sensor.timeout_s", "watchdog of 5 ms"),
+    ("sensor: {timeout_s: 0.006}\n", "sensor.timeout_s", "at most 0.005"),
 ], ids=["max_v-1e6", "min_v-below-plant", "envelope-wider", "timeout-1e6", "timeout-6"])
 def test_a_safety_config_wider_than_what_lies_below_is_one_line(tmp_path: Path, text: str,
                                                                 key: str, words: str):
@@ -384,10 +404,12 @@ def test_the_wire_voltage_range_is_the_codecs():
 
 
 def test_a_sensor_timeout_equal_to_the_watchdog_fits_and_a_slow_loop_is_named():
-    check_safety_fits(SafetyConfig(timeout_frames=5), PLANT, 1e-3, 5e-3)
-    check_safety_fits(SafetyConfig(timeout_frames=2), PLANT, 2.5e-3, 5e-3)
+    check_safety_fits(SafetyConfig(timeout_s=0.005), PLANT, 1e-3, 5e-3)
+    check_safety_fits(SafetyConfig(timeout_s=0.005), PLANT, 2.5e-3, 5e-3)  # 2 periods
+    with pytest.raises(ConfigError, match="sensor.timeout_s: 0.004 s .8 ms in periods"):
+        check_safety_fits(SafetyConfig(timeout_s=0.004), PLANT, 8e-3, 5e-3)  # 1 period: 8 ms
     with pytest.raises(ConfigError, match="loop period itself is longer than the watchdog"):
-        check_safety_fits(SafetyConfig(timeout_frames=1), PLANT, 10e-3, 5e-3)
+        check_safety_fits(SafetyConfig(timeout_s=0.001), PLANT, 10e-3, 5e-3)
 
 
 @pytest.mark.parametrize("text, key", [
@@ -396,7 +418,8 @@ def test_a_sensor_timeout_equal_to_the_watchdog_fits_and_a_slow_loop_is_named():
     ("sensor: {stuck_s: -0.05}\n", "sensor.stuck_s"),
     ("sensor: {stuck_drive_v: 0.0}\n", "sensor.stuck_drive_v"),
     ("sensor: {stuck_tolerance_m: -1.0e-6}\n", "sensor.stuck_tolerance_m"),
-    ("sensor: {timeout_frames: 0}\n", "sensor.timeout_frames"),
+    ("sensor: {timeout_s: 0}\n", "sensor.timeout_s"),
+    ("sensor: {timeout_frames: 4}\n", "sensor.timeout_frames"),  # the old key: named
     ("position: {x1_max_m: 0.5}\n", "position.x1_max_m"),
     ("voltage: {slew: 3}\n", "voltage.slew"),
 ])

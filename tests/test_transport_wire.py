@@ -250,21 +250,20 @@ def test_extended_and_remote_frames_never_reach_the_controller():
     assert t.stats.bad_frames == {"unknown_type": 1}
 
 
-def test_an_arm_that_fails_after_it_was_sent_is_followed_by_disarm():
-    """The rig answers Arm OK but sends no frame (silent from frame 0): the host gives up
-    with one line and sends Disarm, so the rig is IDLE again, not left ARMED for its
-    watchdog to trip."""
+def test_a_rig_that_sends_nothing_after_setwatchdog_is_not_armed():
+    """The rig answers the handshake and SetWatchdog but sends no frame and no Status page
+    (silent from frame 0): the host cannot read the watchdog in force, so it refuses in one
+    line before Arm (a failed Arm's Disarm: tests/test_rig_checks.py)."""
     with RigThread(SerialPort(None), watchdog_ms=WD_MS, inject={"silence": 0}) as rig:
         t = SerialTransport(rig.port.path, period_s=1e-3, watchdog_ms=WD_MS)
         t.open()
-        with pytest.raises(TransportError, match="sent no armed frame") as err:
-            t.arm(timeout_s=0.02)  # a wait shorter than the rig's watchdog
+        with pytest.raises(TransportError, match="no Status page 3 or 5 within") as err:
+            t.arm(timeout_s=0.02)
         assert "\n" not in str(err.value)
-        time.sleep(2 * WD_MS / 1e3)  # past the rig's watchdog, had it been left armed
         t.close()
         ep = rig.endpoint
-    assert ep.controls["arm"] == 1 and ep.controls["disarm"] == 1
-    assert ep.rig.sm.state.name == "IDLE" and ep.rig.sm.watchdog_trips == 0
+    assert ep.controls["arm"] == 0 and ep.controls["disarm"] == 0
+    assert ep.rig.sm.state.name == "IDLE"
 
 
 def test_a_latched_fault_is_cleared_on_request_and_the_rig_arms_again():

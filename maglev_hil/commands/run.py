@@ -432,7 +432,7 @@ def _run(args: argparse.Namespace, stop: _Stop) -> int:
     if (status := _connect(args, transport)) is not None:
         recorder.close()
         return status
-    supervisor = Supervisor(parts.sc, transport.watchdog_s)
+    supervisor = Supervisor(parts.sc, transport.watchdog_s, parts.period_s)
     loop = ControlLoop(transport, parts.estimator, parts.controller, supervisor, recorder.push,
                        parts.period_s, parts.n_slots, free_run=transport.free_run,
                        spin_ns=int(args.spin_us * 1e3), drive=not args.dry_run)

@@ -7,9 +7,10 @@ one line (the transport ends the run with it as an implausible link, exit status
 
 The rules and their bounds:
 
-* **Frame period** (`period_error`): the rig's timestamps over the frames since connect or
-  arm, per frame of its sequence counter, within `PERIOD_TOLERANCE` (10 %) of the host's
-  period. Rig time against rig seq, so the host's own jitter does not enter.
+* **Frame period** (`period_error`, at arm: on the frames received while the host waits for
+  the Status pages after SetWatchdog, and again after Arm): the median of the rig's
+  timestamp step per step of its sequence counter within `PERIOD_TOLERANCE` (10 %) of the
+  host's period. Rig time against rig seq, so the host's own jitter does not enter.
 * **Clock rate** (`FrameChecks.feed`): over every window of at least `WINDOW_S` (1 s) of host
   receive time, the rig's clock advances between 1/`MAX_RATE` and `MAX_RATE` (2x) times the
   host's. Host or rig stalls move the two apart by the stall's length, so stalls adding up to
@@ -25,6 +26,7 @@ The rules and their bounds:
 
 from __future__ import annotations
 
+import itertools
 from dataclasses import dataclass
 
 from firmware_protocol import POSITION_RESOLUTION_M
@@ -40,13 +42,14 @@ NOISE_SIGMAS = 6.0
 
 def period_error(frames: list[tuple[int, int]], period_s: float) -> str | None:
     """Why the rig's frame period is not the host's (one line naming both), or None;
-    `frames`: (unwrapped seq, rig time [us]) of consecutive frames received."""
-    if len(frames) < 2:
+    `frames`: (unwrapped seq, rig time [us]) of the frames received in order. The period is
+    the median over consecutive pairs of rig time per seq step: a gap the host unwrapped
+    with its own period (a rig at another rate after a host stall) cannot skew it."""
+    steps = sorted((t1 - t0) / (s1 - s0)
+                   for (s0, t0), (s1, t1) in itertools.pairwise(frames) if s1 > s0)
+    if not steps:
         return None
-    (s0, t0), (s1, t1) = frames[0], frames[-1]
-    if s1 <= s0:
-        return None
-    rig_s = (t1 - t0) * 1e-6 / (s1 - s0)
+    rig_s = steps[len(steps) // 2] * 1e-6
     if abs(rig_s - period_s) <= PERIOD_TOLERANCE * period_s:
         return None
     rate = f"{1.0 / rig_s:.0f} Hz" if rig_s > 0 else "a frozen clock"

@@ -601,7 +601,9 @@ class WireTransport(Transport):
             self.rig_state, self.rig_faults = page.state, page.faults
         elif isinstance(page, StatusSession):
             if self._boot_epoch is not None and page.boot_epoch != self._boot_epoch:
-                # SPEC §5: the rig restarted; its session is gone and the link is lost
+                # SPEC §5: the rig restarted; its session is gone and the link is lost (no
+                # Disarm follows: a session the rig opens now is not this host's)
+                self.codec.end_session()
                 raise ImplausibleLinkError(
                     f"{self.where}: the rig restarted (boot epoch {self._boot_epoch} -> "
                     f"{page.boot_epoch} in Status page 4): its session is gone, link lost")

@@ -22,6 +22,7 @@ sensor:
   stuck_tolerance_m: 0.5e-6  # below the 1 um quantisation and the wire's 2 um step: "unchanged"
   stuck_drive_v: 5.0e-5
   max_frame_age_s: 0.003  # a frame older than this when used is stale
-  timeout_frames: 4     # this many cycles in a row without a fresh frame: sensor timeout;
-                        #   times the loop period at most the rig's watchdog (5 ms): at 1 kHz
-                        #   the host notices silence 1 ms before the rig cuts the coils
+  timeout_s: 0.004       # this long without a usable frame (missing or stale): sensor timeout,
+                        #   counted in loop periods, skipped ones too (rounded up to whole
+                        #   periods); at most the rig's watchdog (5 ms): at 1 kHz the host
+                        #   notices silence 1 ms before the rig cuts the coils

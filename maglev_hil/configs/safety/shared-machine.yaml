@@ -7,4 +7,4 @@
 # rig, commissioning and tests: a physical disc deserves a machine that holds 5 ms.
 sensor:
   max_frame_age_s: 0.1  # a frame queued through a stall of up to 100 ms is still used
-  timeout_frames: 200   # 200 cycles at 1 kHz = 200 ms without a fresh frame: inside 250 ms
+  timeout_s: 0.2        # 200 ms without a fresh frame (at any rate): inside the 250 ms
