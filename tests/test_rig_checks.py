@@ -142,14 +142,13 @@ def test_a_garbled_arm_reply_is_followed_by_disarm(link, reply, safety):
 
 
 @pytest.mark.parametrize("link", LINKS)
-@pytest.mark.parametrize(("scale", "shown"), [(8.0, "clock ran"), (0.0, "clock ran 0")])
-def test_rig_timestamps_fast_or_frozen_end_the_run(link, scale, shown, safety):
+@pytest.mark.parametrize("scale", [8.0, 0.0])
+def test_rig_timestamps_fast_or_frozen_end_the_run(link, scale, safety):
     proc, rig = _run(link, Script(ts_scale=scale), safety)
     line = _one_line(proc, 4)
-    assert shown in line and "the host's over" in line, line
-    if scale:
-        ratio = float(line.split("clock ran ")[1].split("x")[0])
-        assert not 0.5 <= ratio <= 2.0, line
+    assert "the rig's timestamps step" in line and "4 frames in a row" in line, line
+    ratio = float(line.split("its clock runs ")[1].split("x")[0])
+    assert not 0.5 <= ratio <= 2.0, line
     _left_safe(rig)
 
 

@@ -34,6 +34,9 @@ from maglev_hil.config import CONFIG_DIR
 #: The shared machine's timing (module docstring): the rig's watchdog, the host's safety.
 SHARED = ["--watchdog-ms", "250", "--safety", str(CONFIG_DIR / "safety" / "shared-machine.yaml")]
 WATCHDOG_MS = 250
+#: After the Arm the host waits for the rig's next Status round (every 100 ms) before its
+#: loop starts (docs/rig.md, "What the host checks"): rig time the armed run's record lacks
+ARM_WAIT_S = 0.1
 
 
 def _run_pair(rig_args: list[str], host_args: list[str], kind: str, tmp: Path
@@ -205,7 +208,7 @@ def test_a_rig_killed_mid_run_is_seen_and_the_host_exits_4(tmp_path, resting_rig
     assert out["run"]["stopped_by"] == "link"
     # the kill came at frame 3500 after the Arm: 3.5 s of rig time into the armed run (the
     # host's first frame follows the Arm by the phase lock's 16 frames and a few)
-    assert 3.40 <= _armed_run_s(hlog) < 3.50
+    assert 3.38 - ARM_WAIT_S <= _armed_run_s(hlog) < 3.50
     h = load_log(hlog)
     final = np.flatnonzero(h["flags"] & records.FLAG_FINAL)
     assert len(final) == 1 and final[0] == len(h["flags"]) - 1
@@ -225,7 +228,7 @@ def test_a_silent_rig_is_a_sensor_timeout_within_its_cycles(tmp_path, resting_ri
     used = np.flatnonzero(h["flags"] & records.FLAG_FRAME)
     assert h["slot"][-2] - h["slot"][used[-1]] == 200  # the last row is the final command
     # silent from frame 3000 after the Arm: 3 s of rig time into the armed run
-    assert 2.90 <= _armed_run_s(hlog) < 3.00
+    assert 2.88 - ARM_WAIT_S <= _armed_run_s(hlog) < 3.00
 
 
 def test_the_rigs_drills_count_from_the_arm_not_from_its_start():
@@ -267,7 +270,7 @@ def test_a_sensor_out_of_range_at_the_rig_is_the_hosts_fault(tmp_path, resting_r
     h = load_log(hlog)
     used = np.flatnonzero(h["flags"] & records.FLAG_FRAME)
     at = np.flatnonzero(h["fault"])[0]
-    assert 2.90 <= h["t_s"][at] - h["t_s"][used[0]] <= 3.00
+    assert 2.88 - ARM_WAIT_S <= h["t_s"][at] - h["t_s"][used[0]] <= 3.00
 
 
 def test_a_latched_rig_fault_refuses_the_run_until_cleared(tmp_path, resting_rig_plant):

@@ -11,7 +11,12 @@ The rules and their bounds:
   the Status pages after SetWatchdog, and again after Arm): the median of the rig's
   timestamp step per step of its sequence counter within `PERIOD_TOLERANCE` (10 %) of the
   host's period. Rig time against rig seq, so the host's own jitter does not enter.
-* **Clock rate** (`FrameChecks.feed`): over every window of at least `WINDOW_S` (1 s) of host
+* **Timestamp steps** (`FrameChecks.feed`): each frame's timestamp step is its sequence
+  step times the period, within `PERIOD_TOLERANCE` (the rig stamps each sample: a rig never
+  stalls, an emulated one pauses seq and clock together, and the host's unwrapping picks
+  the step nearest that value); `STEP_FRAMES` (4) frames in a row off it (a clock 8x fast
+  or frozen) is a fault at once, whatever the host's timing.
+* **Clock rate**: over every window of at least `WINDOW_S` (1 s) of host
   receive time, the rig's clock advances between 1/`MAX_RATE` and `MAX_RATE` (2x) times the
   host's. Host or rig stalls move the two apart by the stall's length, so stalls adding up to
   less than 0.5 s within one window never trip it (a loaded 2-CPU machine stalls for tens of
@@ -36,6 +41,8 @@ PERIOD_TOLERANCE = 0.10
 #: Host receive time per clock-rate window [s], and the ratio either way it may reach.
 WINDOW_S = 1.0
 MAX_RATE = 2.0
+#: Frames in a row whose timestamp step is not their seq step's period: a fault.
+STEP_FRAMES = 4
 #: Sensor noise sigmas per reading in the position-step band.
 NOISE_SIGMAS = 6.0
 
@@ -84,6 +91,7 @@ class FrameChecks:
         self.bounds = bounds
         self._beyond = beyond_m  # what an out-of-range reading reads as (left to safety)
         self._window_ns = int(WINDOW_S * 1e9)
+        self._period_us = period_s * 1e6
         self.reset()
 
     def reset(self) -> None:
@@ -93,10 +101,26 @@ class FrameChecks:
         self._x_t = 0
         self._x = 0.0
         self._x_ok = False
+        self._seq = -1
+        self._t = 0
+        self._off = 0  # frames in a row whose timestamp step is off their seq step
 
-    def feed(self, t_us: int, x1_m: float, valid: bool, rx_ns: int) -> str | None:
-        """One frame (rig time, upper reading, its valid bit, host receive time); why it is
-        implausible (one line), or None."""
+    def feed(self, seq: int, t_us: int, x1_m: float, valid: bool, rx_ns: int) -> str | None:
+        """One frame (unwrapped seq and rig time, upper reading, its valid bit, host
+        receive time); why it is implausible (one line), or None."""
+        if self._seq >= 0 and seq > self._seq:
+            want = (seq - self._seq) * self._period_us
+            dt = t_us - self._t
+            if abs(dt - want) > PERIOD_TOLERANCE * want:
+                self._off += 1
+                if self._off >= STEP_FRAMES:
+                    return (f"the rig's timestamps step {dt / 1e3:.3f} ms for "
+                            f"{(seq - self._seq)} frame(s) of {self._period_us / 1e3:g} ms, "
+                            f"{self._off} frames in a row (its clock runs "
+                            f"{dt / want:.3g}x its frame rate)")
+            else:
+                self._off = 0
+        self._seq, self._t = seq, t_us
         if self._rx0 < 0:
             self._rx0, self._t0 = rx_ns, t_us
         elif rx_ns - self._rx0 >= self._window_ns:

@@ -33,7 +33,17 @@ for one read is superseded (counted), a frame that came more than half a period 
 the rig's timestamp and the link's best latency predict is late (counted, still used).
 Refusals by the codec are counted by reason (repeats also as duplicated). The rig's latest
 fault bits (Status page 0, every ControlReply) go with each sample; a new boot epoch (Status
-page 4: the rig restarted) restarts the unwrapping.
+page 4: the rig restarted) ends the run as a lost link (`ImplausibleLinkError`, exit 4), and
+so does a frame that breaks a plausibility rule (`transport.plausibility`: the rig's clock
+against the host's, a position step beyond the envelope's speed).
+
+What the host checks at arm (docs/rig.md): SetWatchdog answered OK with the value asked for;
+the Status round sent after its reply and the one sent after the Arm reply (the protocol
+has no Status request; a round comes every 100 ms): page 3's watchdog in force is the one
+asked for, page 5's overvoltage limit admits `max_command_v` (none configured: a warning in
+`warnings`), and the rig's frame period (its timestamps) is the host's. Any failure after
+the Arm was sent is followed by Disarm unless a Status page 4 sent after it names another
+host as the owner (`_disarm_failed_arm`).
 """
 
 from __future__ import annotations
@@ -194,7 +204,10 @@ class WireTransport(Transport):
                            type=bounded_int(WATCHDOG_MIN_MS, WATCHDOG_MAX_MS),
                            help="the watchdog the host asks the rig for before arming "
                                 "(SetWatchdog; default: 5 ms, or two periods if longer); the "
-                                "safety config's sensor timeout must fit inside it")
+                                "safety config's sensor timeout must fit inside it. The host "
+                                "arms only if the rig answers OK and its Status pages (after "
+                                "SetWatchdog and after Arm) show this watchdog in force and an "
+                                "overvoltage limit at or above the safety limits (docs/rig.md)")
 
     # -- backend hooks ---------------------------------------------------------------------
     @abstractmethod
@@ -649,7 +662,7 @@ class WireTransport(Transport):
             self._fresh = SensorSample(seq & 0xFFFF, t_us, x1, x1b, status,
                                        self.rig_faults if status & 0x2 else 0, rx_ns)
             return
-        why = self._checks.feed(t_us, x1, bool(status & _UPPER_VALID), rx_ns)
+        why = self._checks.feed(seq, t_us, x1, bool(status & _UPPER_VALID), rx_ns)
         if why is not None:
             raise ImplausibleLinkError(f"{self.where}: {why}")
         st.link_lost_frames = self._clock.lost - self._lost0
