@@ -7,8 +7,8 @@ interface speaks) carrying the CAN mapping of node 1. It runs in a thread of the
 process: frames on absolute 1 ms deadlines (a tick it was too late for is a lost frame:
 seq and timestamp follow the time, as on a rig that never stalls), Status pages 0..5 every
 100 ms, GetVersion / SetWatchdog / Arm / Disarm / ClearFault, sessions, a watchdog fed by
-fresh commands, and the misbehaviours of `Script`. It records every Control it got and the
-last CoilCommand while armed (`Seen`)."""
+fresh commands, and the misbehaviours of `Script`. It records every Control it got, the
+last CoilCommand it obeyed, and whether a Disarm or its watchdog ended the session (`Seen`)."""
 
 from __future__ import annotations
 
@@ -57,6 +57,8 @@ class Script:
     ts_scale: float = 1.0  # 8: timestamps 8x fast; 0: frozen (from after_arm_ms)
     alternate_mm: float = 0.0  # readings alternate +-this every frame (from after_arm_ms)
     reboot: bool = False  # a new boot epoch (from after_arm_ms): IDLE, no session
+    watchdog: bool = True  # False: the rig's watchdog never trips (a test of the host's
+    # own Disarm, which a loaded machine may send later than 250 ms after the Arm)
 
 
 @dataclass
@@ -67,6 +69,8 @@ class Seen:
     last_enable: bool | None = None
     last_upper_mv: int | None = None
     armed_ever: bool = False
+    disarmed_ms: float | None = None  # a Disarm ended an armed session: ms after its Arm
+    watchdog_trips: int = 0
 
 
 class _Slcan:
@@ -225,6 +229,7 @@ class FakeRig:
         elif op == Opcode.DISARM:
             if self.state == RigState.ARMED:
                 self.state = RigState.IDLE
+                self.seen.disarmed_ms = (now - self.armed_ns) / 1e6
                 self._end_session()
             self._reply(req, Result.OK)
         elif op == Opcode.CLEAR_FAULT:
@@ -276,9 +281,10 @@ class FakeRig:
         while not self._stop.is_set():
             now = time.monotonic_ns()
             self._receive(now)
-            if (self.state == RigState.ARMED
+            if (sc.watchdog and self.state == RigState.ARMED
                     and now - self.fed_ns > self.watchdog_ms * 1_000_000):
                 self.state, self.faults = RigState.FAULTED, int(Fault.WATCHDOG)
+                self.seen.watchdog_trips += 1
                 self._end_session()
             k = (now - t0) // period
             if k > k_done:

@@ -65,9 +65,13 @@ def _never_armed(rig: FakeRig) -> None:
 
 
 def _left_safe(rig: FakeRig) -> None:
-    """Armed, then disarmed: a Disarm received, the last command disabled, IDLE."""
-    assert "DISARM" in rig.seen.controls, rig.seen
-    assert rig.seen.last_enable in (False, None), rig.seen
+    """Armed, then disarmed by the host: a Disarm ended the armed session (both coils at 0 V
+    at that instant, SPEC §5), not the rig's watchdog, and the rig is IDLE. The host's last
+    command (disabled) answers the last frame its loop used; after a host stall it lands
+    stale and is rightly not obeyed (SPEC §5, freshness), so the last obeyed command may
+    be an enabled one: the Disarm is what makes the coils safe."""
+    s = rig.seen
+    assert s.disarmed_ms is not None and s.watchdog_trips == 0, s
     assert rig.state == RigState.IDLE, (rig.state, rig.faults)
 
 
@@ -129,9 +133,12 @@ def test_a_third_partys_setwatchdog_before_the_arm_is_caught_after_it(link, safe
 @pytest.mark.parametrize("reply", ["corrupt", "no-session"])
 def test_a_garbled_arm_reply_is_followed_by_disarm(link, reply, safety):
     """The rig arms but its reply fails its CRC (every retry too), or says OK with no
-    session: the host cannot use it, sees in Status page 4 that the session is its own, and
-    disarms."""
-    proc, rig = _run(link, Script(arm_reply=reply), safety)
+    session: the host cannot tell whether it armed, and disarms at once (docs/rig.md, "A
+    failed or garbled Arm reply"). The fake rig's watchdog is off here: what is tested is
+    the host's own Disarm (about 60 ms after the Arm, the Arm's retries; on this loaded
+    machine occasionally later than the 250 ms watchdog, which would then end the session
+    with its coils at 0 V too)."""
+    proc, rig = _run(link, Script(arm_reply=reply, watchdog=False), safety)
     line = _one_line(proc, 4)
     assert ("no reply to Arm" if reply == "corrupt" else "bad Arm reply") in line, line
     assert rig.seen.armed_ever and rig.seen.enabled_commands == 0
@@ -148,7 +155,10 @@ def test_rig_timestamps_fast_or_frozen_end_the_run(link, scale, safety):
     line = _one_line(proc, 4)
     assert "the rig's timestamps step" in line and "4 frames in a row" in line, line
     ratio = float(line.split("its clock runs ")[1].split("x")[0])
-    assert not 0.5 <= ratio <= 2.0, line
+    # frozen: no step at all. 8x: off the rule's 10 %; the ratio is 8 for a step of one
+    # frame, but the 14-bit timestamp (16.384 ms) aliases a longer one (5 frames = 40 ms
+    # read as 7.232 ms, 1.45x, when the loaded fake rig dropped 4 ticks)
+    assert ratio == 0.0 if scale == 0.0 else abs(ratio - 1.0) > 0.1, line
     _left_safe(rig)
 
 

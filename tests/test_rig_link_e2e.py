@@ -311,10 +311,13 @@ def _first_and_second(kind: str, rig_args: list[str], n_paths: int,
                       host_args: tuple[str, ...] = tuple(SHARED),
                       ) -> tuple[subprocess.CompletedProcess, dict, subprocess.CompletedProcess,
                                  dict]:
-    """A first host runs 4 s; once its loop runs, a second host tries the same rig (on the
-    second pty if there are two)."""
+    """A first host runs; once its loop runs, a second host tries the same rig (on the
+    second pty if there are two); once the second has ended, the first is stopped (SIGINT,
+    exit 0). The first's run lasts as long as the second takes, not a fixed time: on this
+    loaded machine a second host's start-up alone took more than 4 s, and it then found the
+    port free and the rig idle."""
     with rig_process(rig_args, n_paths=n_paths) as rp:
-        argv = [PY, "-m", "maglev_hil", *host_argv(kind, rp.paths[0]), "--duration", "4",
+        argv = [PY, "-m", "maglev_hil", *host_argv(kind, rp.paths[0]), "--duration", "100",
                 *host_args, "--progress", "--json"]
         first = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                  text=True)
@@ -323,25 +326,30 @@ def _first_and_second(kind: str, rig_args: list[str], n_paths: int,
         # real-time priority (its set-up and pre-flight would starve the first's loop and
         # the kernel worker that moves its pty's bytes): --no-rt
         second, _ = run_host([*host_argv(kind, rp.paths[-1]), "--duration", "1", "--no-rt",
-                              *host_args])
+                              *host_args], timeout=90)
+        assert first.poll() is None, "the first host ended before the second was done"
+        first.send_signal(signal.SIGINT)
         out, err = first.communicate(timeout=60)
         rig = rp.stop()
     done = subprocess.CompletedProcess(argv, first.returncode, out, err)
-    return done, rig, second, json.loads(out)
+    result = json.loads(out)
+    assert result["run"]["stopped_by"] == "signal", err
+    return done, rig, second, result
 
 
 def test_a_second_host_is_refused_arm_on_a_shared_bus_and_the_first_run_goes_on(
         tmp_path, resting_rig_plant):
-    """Two hosts on one emulated CAN bus (two slcan adapters): the rig refuses the second
-    one's Arm (another session runs), and the second does not Disarm it; the first completes
-    without a fault. (The second host sees all of the first one's traffic as well,
-    and python-can's slcan parses them byte by byte: without real-time priority it may read
-    the refusal later than the protocol's 3 x 20 ms and say "no reply to Arm" instead; the
+    """Two hosts on one emulated CAN bus (two slcan adapters): the rig refuses the second one's
+    Arm (another session runs), and the second does not Disarm it (it knew the rig was armed
+    before its Arm went out, so not even a lost refusal makes it disarm); the first runs on
+    without a fault until it is stopped. (The second host sees all of the first one's traffic as
+    well, and python-can's slcan parses them byte by byte: without real-time priority it may
+    read the refusal later than the protocol's 3 x 20 ms and say "no reply to Arm" instead; the
     rig's own count of Arm requests shows it refused them either way.) At 250 Hz: the rig
-    process relays every frame to both adapters, python-can's slcan parses byte by byte, and
-    at 1 kHz on this shared machine the first host's commands could queue past even the
-    250 ms watchdog; the refusal is the same at any rate. The paper's (15): the tuned
-    configs declare their uncertainty at 1 ms, and the pre-arm check refuses them at 4 ms."""
+    process relays every frame to both adapters, python-can's slcan parses byte by byte, and at
+    1 kHz on this shared machine the first host's commands could queue past even the 250 ms
+    watchdog; the refusal is the same at any rate. The paper's (15): the tuned configs declare
+    their uncertainty at 1 ms, and the pre-arm check refuses them at 4 ms."""
     safety = tmp_path / "shared-250hz.yaml"  # the shared machine's, in 4 ms cycles
     safety.write_text("sensor:\n  max_frame_age_s: 0.1\n  timeout_s: 0.2\n")
     first, rig, second, out = _first_and_second(

@@ -19,6 +19,7 @@ handlers without one (``loop://``) are polled every 50 us within the same bound.
 from __future__ import annotations
 
 import contextlib
+import errno
 import os
 import select
 import time
@@ -133,7 +134,7 @@ class SerialTransport(WireTransport):
                 return
             n = port.write(data)
         except (serial.SerialException, OSError) as exc:
-            raise LinkLostError(f"{self.where}: write failed: {_why(exc)}") from None
+            raise self._lost("write", exc) from None
         if n is not None and n != len(data):
             raise LinkLostError(f"{self.where}: write cut short ({n} of {len(data)} bytes)")
 
@@ -201,7 +202,14 @@ class SerialTransport(WireTransport):
         except BlockingIOError:
             return b""
         except (serial.SerialException, OSError) as exc:
-            raise LinkLostError(f"{self.where}: read failed: {_why(exc)}") from None
+            raise self._lost("read", exc) from None
+
+    def _lost(self, what: str, exc: BaseException) -> LinkLostError:
+        """The one line of a failed read or write: EIO on a tty is its other end gone (a
+        pty whose rig process died), whichever of the two meets it first."""
+        if isinstance(exc, OSError) and exc.errno == errno.EIO:
+            return LinkLostError(f"{self.where}: the port hung up (rig gone?)")
+        return LinkLostError(f"{self.where}: {what} failed: {_why(exc)}")
 
 
 def _why(exc: BaseException) -> str:

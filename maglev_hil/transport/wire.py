@@ -42,8 +42,8 @@ the Status round sent after its reply and the one sent after the Arm reply (the 
 has no Status request; a round comes every 100 ms): page 3's watchdog in force is the one
 asked for, page 5's overvoltage limit admits `max_command_v` (none configured: a warning in
 `warnings`), and the rig's frame period (its timestamps) is the host's. Any failure after
-the Arm was sent is followed by Disarm unless a Status page 4 sent after it names another
-host as the owner (`_disarm_failed_arm`).
+the Arm was sent (no reply, a garbled one, a check after it) is followed by Disarm at once,
+unless the rig was armed by another host before the Arm went out (`_disarm_failed_arm`).
 """
 
 from __future__ import annotations
@@ -104,8 +104,8 @@ PHASE_MARGIN_NS = 20_000
 #: How long arm waits for a Status round received after SetWatchdog's or Arm's reply (a rig
 #: sends one every STATUS_PERIOD_MS; ten periods leave room for a stalled emulated rig).
 PAGES_WAIT_S = 10 * STATUS_PERIOD_MS * 1e-3
-#: The Status pages arm reads: 3 (the watchdog in force), 4 (session, owner), 5 (limits).
-_WATCHDOG_PAGE, _SESSION_PAGE, _LIMITS_PAGE = 3, 4, 5
+#: The Status pages arm reads: 3 (the watchdog in force), 5 (limits).
+_WATCHDOG_PAGE, _LIMITS_PAGE = 3, 5
 #: The rig's state as ControlReply / Status carry it (firmware_protocol.RigState).
 _IDLE, _ARMED, _FAULTED = 0, 1, 2
 _STATE_BITS = {_IDLE: 0, _ARMED: 0x1, _FAULTED: 0x2}
@@ -273,6 +273,9 @@ class WireTransport(Transport):
         self._drain()  # what queued since open (the pre-flight check): not a reply's delay
         if self.rig_state == _IDLE:
             self._set_watchdog()
+        # armed before this host's Arm went out (it has no session: another host's): a rig
+        # refuses Arm while armed by another, so a failed Arm then is no session of ours
+        theirs = self.rig_state == _ARMED and not codec.session
         reply = self._request(codec.arm_request())
         mark = list(self._page_n)  # pages received from here on were sent after the Arm
         try:
@@ -292,7 +295,7 @@ class WireTransport(Transport):
         except _ArmedByAnother:
             raise
         except TransportError:
-            self._disarm_failed_arm()
+            self._disarm_failed_arm(theirs)
             raise
 
     def _set_watchdog(self) -> None:
@@ -364,26 +367,19 @@ class WireTransport(Transport):
                                  f"{need:g} V the host may command; not arming (narrow "
                                  "voltage.min_v / max_v in the safety config)")
 
-    def _disarm_failed_arm(self) -> None:
-        """After an Arm that failed once sent: Disarm, unless another host owns the session.
-        With a session of its own (a check after the reply failed) the host disarms. Without
-        one (no reply, or a garbled one) it cannot tell whether the rig armed for it, so it
-        waits for a Status page 4 sent after the Arm exchange and disarms unless that page
-        names another owner; no page in PAGES_WAIT_S: it disarms (the rig would otherwise
-        stay armed for its watchdog's time with this host's session)."""
+    def _disarm_failed_arm(self, theirs: bool) -> None:
+        """After an Arm that failed once sent: Disarm at once (docs/rig.md, "A failed Arm"),
+        unless the rig was armed by another host before this host's Arm went out (`theirs`):
+        then the Arm cannot have opened a session of this host's, and a Disarm would end
+        the other host's run. Otherwise the host cannot tell whether the rig armed for it
+        (no reply, a garbled one) and the coils come first: a Disarm is always allowed
+        (SPEC §5) and leaves an IDLE or FAULTED rig as it is. No waiting for a Status page
+        to name the owner: the rig's watchdog runs from the Arm, and under load the wait
+        outlasted it."""
         codec = self.codec
         try:
-            if not codec.session:
-                mark = list(self._page_n)
-                end = time.monotonic_ns() + int(PAGES_WAIT_S * 1e9)
-                while (self._page_n[_SESSION_PAGE] <= mark[_SESSION_PAGE]
-                       and time.monotonic_ns() < end):
-                    self._pump((end - time.monotonic_ns()) * 1e-9)
-                owner = self.rig_status.get("owner_tag", 0)
-                if self._page_n[_SESSION_PAGE] > mark[_SESSION_PAGE] and owner not in (
-                        0, codec.tag):
-                    return  # another host's session: not ours to end
-            self._request(codec.control(Opcode.DISARM))
+            if codec.session or not theirs:
+                self._request(codec.control(Opcode.DISARM))
         except TransportError:
             pass  # best effort: the rig's watchdog acts
         finally:
