@@ -42,6 +42,8 @@ from firmware_protocol import (
 )
 
 NODE = 1
+#: The Arm tag of the other host whose session `Script.armed_by_another` runs.
+OTHER_TAG = 0x5A5A
 
 
 @dataclass
@@ -52,7 +54,8 @@ class Script:
     setwatchdog: str = "ok"  # ok | BAD_ARGUMENT | REFUSED | UNSUPPORTED | silent
     third_party_watchdog_ms: int | None = None  # lands right before the host's Arm
     overvoltage_mv: int = 12_000  # OVERVOLTAGE_NONE: none configured
-    arm_reply: str = "ok"  # ok | corrupt (CRC broken) | no-session (OK, value 0)
+    arm_reply: str = "ok"  # ok | corrupt (CRC broken) | no-session (OK, value 0) | silent
+    armed_by_another: bool = False  # from the start: another host's session (tag OTHER_TAG)
     after_arm_ms: int = 300
     ts_scale: float = 1.0  # 8: timestamps 8x fast; 0: frozen (from after_arm_ms)
     alternate_mm: float = 0.0  # readings alternate +-this every frame (from after_arm_ms)
@@ -122,6 +125,10 @@ class FakeRig:
         self._stream = StreamDecoder(session=0)
         self._can = CanDecoder(NODE, session=0)
         self._slcan = _Slcan()
+        if script.armed_by_another:
+            self.state, self.owner = RigState.ARMED, OTHER_TAG
+            self.session = self.next_session
+            self.next_session += 1
         self._stop = threading.Event()
         self._thread = threading.Thread(target=self._run, daemon=True)
         self._out = bytearray()
@@ -214,7 +221,8 @@ class FakeRig:
             if self.state == RigState.ARMED and req.arg == self.owner:
                 value = self.session
             elif self.state != RigState.IDLE or not self.connected:
-                self._reply(req, Result.REFUSED)
+                if sc.arm_reply != "silent":
+                    self._reply(req, Result.REFUSED)
                 return
             else:
                 self.state, self.owner = RigState.ARMED, req.arg
@@ -223,6 +231,8 @@ class FakeRig:
                 self._stream.session = self._can.session = value
                 self.fed_ns = self.armed_ns = now
                 self.seen.armed_ever = True
+            if sc.arm_reply == "silent":
+                return
             if sc.arm_reply == "no-session":
                 value = 0
             self._reply(req, Result.OK, value, corrupt=sc.arm_reply == "corrupt")

@@ -16,7 +16,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import pytest
-from fake_rig import FakeRig, Script
+from fake_rig import OTHER_TAG, FakeRig, Script
 
 from firmware_protocol import OVERVOLTAGE_NONE, RigState
 
@@ -143,6 +143,29 @@ def test_a_garbled_arm_reply_is_followed_by_disarm(link, reply, safety):
     assert ("no reply to Arm" if reply == "corrupt" else "bad Arm reply") in line, line
     assert rig.seen.armed_ever and rig.seen.enabled_commands == 0
     _left_safe(rig)
+
+
+@pytest.mark.parametrize("link", LINKS)
+def test_a_lost_arm_reply_is_followed_by_disarm(link, safety):
+    """The rig arms, and its reply never comes: the host disarms at once."""
+    proc, rig = _run(link, Script(arm_reply="silent", watchdog=False), safety)
+    line = _one_line(proc, 4)
+    assert line.endswith("no reply to Arm"), line
+    assert rig.seen.armed_ever and rig.seen.enabled_commands == 0
+    _left_safe(rig)
+
+
+@pytest.mark.parametrize("link", LINKS)
+def test_a_lost_refusal_does_not_disarm_another_hosts_run(link, safety):
+    """Another host's session runs (the GetVersion reply says ARMED): this host's Arm is
+    refused and the refusal lost. Its Arm cannot have armed the rig, so it sends no Disarm
+    (that would end the other host's run) and the session goes on."""
+    proc, rig = _run(link, Script(armed_by_another=True, arm_reply="silent", watchdog=False),
+                     safety)
+    line = _one_line(proc, 4)
+    assert line.endswith("no reply to Arm"), line
+    assert "ARM" in rig.seen.controls and "DISARM" not in rig.seen.controls, rig.seen
+    assert rig.state == RigState.ARMED and rig.owner == OTHER_TAG
 
 
 # -- implausible runs: they end as a lost link, the coils commanded safe ---------------------

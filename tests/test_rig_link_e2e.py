@@ -333,7 +333,7 @@ def _first_and_second(kind: str, rig_args: list[str], n_paths: int,
         rig = rp.stop()
     done = subprocess.CompletedProcess(argv, first.returncode, out, err)
     result = json.loads(out)
-    assert result["run"]["stopped_by"] == "signal", err
+    assert result["run"]["stopped_by"] == "SIGINT", err
     return done, rig, second, result
 
 
