@@ -24,6 +24,7 @@ from loop_helpers import load_log, run_json
 from firmware_protocol import CoilCommand, FieldRangeError
 from maglev_hil import exitcodes
 from maglev_hil.config import CONFIG_DIR, DEFAULT_PLANT, ConfigError, load_controller, load_plant
+from maglev_hil.link.status import STATUS_ARMED, STATUS_FAULTED, STATUS_UPPER_VALID
 from maglev_hil.records import FLAG_FINAL, FLAG_FRAME
 from maglev_hil.safety import (
     DEFAULT_SAFETY,
@@ -37,12 +38,7 @@ from maglev_hil.safety import (
     check_safety_fits,
     load_safety,
 )
-from maglev_hil.transport.base import (
-    STATUS_ARMED,
-    STATUS_FAULTED,
-    STATUS_UPPER_VALID,
-    SensorSample,
-)
+from maglev_hil.transport.base import SensorSample
 
 LIMIT_V = 10.0
 SLEW_V_PER_CYCLE = 20.0  # configs/safety/default.yaml: 20000 V/s at 1 ms
@@ -368,12 +364,12 @@ def test_the_shipped_safety_config_fits_the_shipped_plant_at_1_khz():
 
 
 @pytest.mark.parametrize("text, key, words", [
-    ("voltage: {max_v: 1.0e6}\n", "voltage.max_v", "input.u_max"),
+    ("voltage: {max_v: 100.0}\n", "voltage.max_v", "input.u_max"),
     ("voltage: {min_v: -12.0}\n", "voltage.min_v", "input.u_min"),
     ("position: {x1_max_m: 0.02}\n", "position.x1_max_m", "envelope.x1_m"),
     ("sensor: {timeout_s: 1000.0}\n", "sensor.timeout_s", "watchdog of 5 ms"),
     ("sensor: {timeout_s: 0.006}\n", "sensor.timeout_s", "at most 0.005"),
-], ids=["max_v-1e6", "min_v-below-plant", "envelope-wider", "timeout-1e6", "timeout-6"])
+], ids=["max_v-100", "min_v-below-plant", "envelope-wider", "timeout-1e6", "timeout-6"])
 def test_a_safety_config_wider_than_what_lies_below_is_one_line(tmp_path: Path, text: str,
                                                                 key: str, words: str):
     sc = _safety(tmp_path, text)
