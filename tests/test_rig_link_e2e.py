@@ -34,6 +34,9 @@ from maglev_hil.config import CONFIG_DIR
 #: The shared machine's timing (module docstring): the rig's watchdog, the host's safety.
 SHARED = ["--watchdog-ms", "250", "--safety", str(CONFIG_DIR / "safety" / "shared-machine.yaml")]
 WATCHDOG_MS = 250
+#: After the Arm the host waits for the rig's next Status round (every 100 ms) before its
+#: loop starts (docs/rig.md, "What the host checks"): rig time the armed run's record lacks
+ARM_WAIT_S = 0.1
 
 
 def _run_pair(rig_args: list[str], host_args: list[str], kind: str, tmp: Path
@@ -114,7 +117,7 @@ def test_host_and_rig_over_slcan_across_processes(tmp_path, resting_rig_plant):
     even the 250 ms watchdog (CI, a fresh clone). What rate slcan sustains is timing:
     tools/bench_link.py measures it."""
     safety = tmp_path / "shared-500hz.yaml"  # the shared machine's, in 2 ms cycles
-    safety.write_text("sensor:\n  max_frame_age_s: 0.1\n  timeout_frames: 100\n")
+    safety.write_text("sensor:\n  max_frame_age_s: 0.1\n  timeout_s: 0.2\n")
     proc, out, rig, hlog, _ = _run_pair(
         ["--slcan-pty", "--plant", str(resting_rig_plant), "--rate-hz", "500"],
         ["--duration", "10", "--watchdog-ms", "250", "--safety", str(safety), "--rate-hz",
@@ -205,7 +208,7 @@ def test_a_rig_killed_mid_run_is_seen_and_the_host_exits_4(tmp_path, resting_rig
     assert out["run"]["stopped_by"] == "link"
     # the kill came at frame 3500 after the Arm: 3.5 s of rig time into the armed run (the
     # host's first frame follows the Arm by the phase lock's 16 frames and a few)
-    assert 3.40 <= _armed_run_s(hlog) < 3.50
+    assert 3.38 - ARM_WAIT_S <= _armed_run_s(hlog) < 3.50
     h = load_log(hlog)
     final = np.flatnonzero(h["flags"] & records.FLAG_FINAL)
     assert len(final) == 1 and final[0] == len(h["flags"]) - 1
@@ -214,7 +217,7 @@ def test_a_rig_killed_mid_run_is_seen_and_the_host_exits_4(tmp_path, resting_rig
 
 def test_a_silent_rig_is_a_sensor_timeout_within_its_cycles(tmp_path, resting_rig_plant):
     """The rig alive, its link silent for 1 s (a cable cut on the rig's side): a sensor
-    timeout after the safety file's 200 cycles, exit 3."""
+    timeout after the safety file's 200 ms (200 slots of 1 ms, skipped ones too), exit 3."""
     proc, out, rig, hlog, _ = _run_pair(["--pty", "--plant", str(resting_rig_plant),
                                          "--silent", "1000@3000"],
                                         ["--duration", "10", *SHARED], "serial", tmp_path)
@@ -223,9 +226,9 @@ def test_a_silent_rig_is_a_sensor_timeout_within_its_cycles(tmp_path, resting_ri
     assert fault["kind"] == "sensor_timeout", fault
     h = load_log(hlog)
     used = np.flatnonzero(h["flags"] & records.FLAG_FRAME)
-    assert h["cycle"][-2] - h["cycle"][used[-1]] == 200  # the last row is the final command
+    assert h["slot"][-2] - h["slot"][used[-1]] == 200  # the last row is the final command
     # silent from frame 3000 after the Arm: 3 s of rig time into the armed run
-    assert 2.90 <= _armed_run_s(hlog) < 3.00
+    assert 2.88 - ARM_WAIT_S <= _armed_run_s(hlog) < 3.00
 
 
 def test_the_rigs_drills_count_from_the_arm_not_from_its_start():
@@ -267,7 +270,7 @@ def test_a_sensor_out_of_range_at_the_rig_is_the_hosts_fault(tmp_path, resting_r
     h = load_log(hlog)
     used = np.flatnonzero(h["flags"] & records.FLAG_FRAME)
     at = np.flatnonzero(h["fault"])[0]
-    assert 2.90 <= h["t_s"][at] - h["t_s"][used[0]] <= 3.00
+    assert 2.88 - ARM_WAIT_S <= h["t_s"][at] - h["t_s"][used[0]] <= 3.00
 
 
 def test_a_latched_rig_fault_refuses_the_run_until_cleared(tmp_path, resting_rig_plant):
@@ -308,10 +311,13 @@ def _first_and_second(kind: str, rig_args: list[str], n_paths: int,
                       host_args: tuple[str, ...] = tuple(SHARED),
                       ) -> tuple[subprocess.CompletedProcess, dict, subprocess.CompletedProcess,
                                  dict]:
-    """A first host runs 4 s; once its loop runs, a second host tries the same rig (on the
-    second pty if there are two)."""
+    """A first host runs; once its loop runs, a second host tries the same rig (on the
+    second pty if there are two); once the second has ended, the first is stopped (SIGINT,
+    exit 0). The first's run lasts as long as the second takes, not a fixed time: on this
+    loaded machine a second host's start-up alone took more than 4 s, and it then found the
+    port free and the rig idle."""
     with rig_process(rig_args, n_paths=n_paths) as rp:
-        argv = [PY, "-m", "maglev_hil", *host_argv(kind, rp.paths[0]), "--duration", "4",
+        argv = [PY, "-m", "maglev_hil", *host_argv(kind, rp.paths[0]), "--duration", "100",
                 *host_args, "--progress", "--json"]
         first = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                  text=True)
@@ -320,27 +326,32 @@ def _first_and_second(kind: str, rig_args: list[str], n_paths: int,
         # real-time priority (its set-up and pre-flight would starve the first's loop and
         # the kernel worker that moves its pty's bytes): --no-rt
         second, _ = run_host([*host_argv(kind, rp.paths[-1]), "--duration", "1", "--no-rt",
-                              *host_args])
+                              *host_args], timeout=90)
+        assert first.poll() is None, "the first host ended before the second was done"
+        first.send_signal(signal.SIGINT)
         out, err = first.communicate(timeout=60)
         rig = rp.stop()
     done = subprocess.CompletedProcess(argv, first.returncode, out, err)
-    return done, rig, second, json.loads(out)
+    result = json.loads(out)
+    assert result["run"]["stopped_by"] == "SIGINT", err
+    return done, rig, second, result
 
 
 def test_a_second_host_is_refused_arm_on_a_shared_bus_and_the_first_run_goes_on(
         tmp_path, resting_rig_plant):
-    """Two hosts on one emulated CAN bus (two slcan adapters): the rig refuses the second
-    one's Arm (another session runs), and the second does not Disarm it; the first completes
-    without a fault. (The second host sees all of the first one's traffic as well,
-    and python-can's slcan parses them byte by byte: without real-time priority it may read
-    the refusal later than the protocol's 3 x 20 ms and say "no reply to Arm" instead; the
+    """Two hosts on one emulated CAN bus (two slcan adapters): the rig refuses the second one's
+    Arm (another session runs), and the second does not Disarm it (it knew the rig was armed
+    before its Arm went out, so not even a lost refusal makes it disarm); the first runs on
+    without a fault until it is stopped. (The second host sees all of the first one's traffic as
+    well, and python-can's slcan parses them byte by byte: without real-time priority it may
+    read the refusal later than the protocol's 3 x 20 ms and say "no reply to Arm" instead; the
     rig's own count of Arm requests shows it refused them either way.) At 250 Hz: the rig
-    process relays every frame to both adapters, python-can's slcan parses byte by byte, and
-    at 1 kHz on this shared machine the first host's commands could queue past even the
-    250 ms watchdog; the refusal is the same at any rate. The paper's (15): the tuned
-    configs declare their uncertainty at 1 ms, and the pre-arm check refuses them at 4 ms."""
+    process relays every frame to both adapters, python-can's slcan parses byte by byte, and at
+    1 kHz on this shared machine the first host's commands could queue past even the 250 ms
+    watchdog; the refusal is the same at any rate. The paper's (15): the tuned configs declare
+    their uncertainty at 1 ms, and the pre-arm check refuses them at 4 ms."""
     safety = tmp_path / "shared-250hz.yaml"  # the shared machine's, in 4 ms cycles
-    safety.write_text("sensor:\n  max_frame_age_s: 0.1\n  timeout_frames: 50\n")
+    safety.write_text("sensor:\n  max_frame_age_s: 0.1\n  timeout_s: 0.2\n")
     first, rig, second, out = _first_and_second(
         "can", ["--slcan-pty", "--hosts", "2", "--plant", str(resting_rig_plant),
                 "--rate-hz", "250"], 2,

@@ -19,6 +19,7 @@ handlers without one (``loop://``) are polled every 50 us within the same bound.
 from __future__ import annotations
 
 import contextlib
+import errno
 import os
 import select
 import time
@@ -89,7 +90,7 @@ class SerialTransport(WireTransport):
         if not opts.url:
             raise ValueError("--transport serial needs --port PATH or URL")
         return cls(opts.url, baud, opts.period_s, watchdog_ms=watchdog_ms,
-                   command_limits_v=driver_bounds(opts.plant))
+                   command_limits_v=driver_bounds(opts.plant), plant=opts.plant)
 
     # -- the link ---------------------------------------------------------------------------
     def _new_decoder(self) -> Any:
@@ -134,7 +135,7 @@ class SerialTransport(WireTransport):
                 return
             n = port.write(data)
         except (serial.SerialException, OSError) as exc:
-            raise LinkLostError(f"{self.where}: write failed: {_why(exc)}") from None
+            raise self._lost("write", exc) from None
         if n is not None and n != len(data):
             raise LinkLostError(f"{self.where}: write cut short ({n} of {len(data)} bytes)")
 
@@ -202,7 +203,14 @@ class SerialTransport(WireTransport):
         except BlockingIOError:
             return b""
         except (serial.SerialException, OSError) as exc:
-            raise LinkLostError(f"{self.where}: read failed: {_why(exc)}") from None
+            raise self._lost("read", exc) from None
+
+    def _lost(self, what: str, exc: BaseException) -> LinkLostError:
+        """The one line of a failed read or write: EIO on a tty is its other end gone (a
+        pty whose rig process died), whichever of the two meets it first."""
+        if isinstance(exc, OSError) and exc.errno == errno.EIO:
+            return LinkLostError(f"{self.where}: the port hung up (rig gone?)")
+        return LinkLostError(f"{self.where}: {what} failed: {_why(exc)}")
 
 
 def _why(exc: BaseException) -> str:

@@ -33,7 +33,17 @@ for one read is superseded (counted), a frame that came more than half a period 
 the rig's timestamp and the link's best latency predict is late (counted, still used).
 Refusals by the codec are counted by reason (repeats also as duplicated). The rig's latest
 fault bits (Status page 0, every ControlReply) go with each sample; a new boot epoch (Status
-page 4: the rig restarted) restarts the unwrapping.
+page 4: the rig restarted) ends the run as a lost link (`ImplausibleLinkError`, exit 4), and
+so does a frame that breaks a plausibility rule (`transport.plausibility`: the rig's clock
+against the host's, a position step beyond the envelope's speed).
+
+What the host checks at arm (docs/rig.md): SetWatchdog answered OK with the value asked for;
+the Status round sent after its reply and the one sent after the Arm reply (the protocol
+has no Status request; a round comes every 100 ms): page 3's watchdog in force is the one
+asked for, page 5's overvoltage limit admits `max_command_v` (none configured: a warning in
+`warnings`), and the rig's frame period (its timestamps) is the host's. Any failure after
+the Arm was sent (no reply, a garbled one, a check after it) is followed by Disarm at once,
+unless the rig was armed by another host before the Arm went out (`_disarm_failed_arm`).
 """
 
 from __future__ import annotations
@@ -44,9 +54,11 @@ from abc import abstractmethod
 from collections import Counter
 from typing import Any
 
+from firmware_protocol import OVERVOLTAGE_NONE, STATUS_PERIOD_MS
 from maglev_hil import rig_faults
 from maglev_hil.argtypes import bounded_int
 from maglev_hil.link.codec import (
+    BEYOND_M,
     VOLTAGE_STEP_V,
     WATCHDOG_MAX_MS,
     WATCHDOG_MIN_MS,
@@ -69,10 +81,11 @@ from maglev_hil.link.codec import (
 from maglev_hil.link.status import STATE_ARMED as _ARMED
 from maglev_hil.link.status import STATE_FAULTED as _FAULTED
 from maglev_hil.link.status import STATE_IDLE as _IDLE
-from maglev_hil.link.status import STATUS_FAULTED, bits_of_state
+from maglev_hil.link.status import STATUS_FAULTED, STATUS_UPPER_VALID, bits_of_state
 from maglev_hil.link.watchdog import watchdog_ms_for
 from maglev_hil.transport.base import (
     DriveCommand,
+    LinkLostError,
     RigInfo,
     SensorSample,
     Transport,
@@ -80,6 +93,7 @@ from maglev_hil.transport.base import (
     TransportOpenError,
     rig_summary,
 )
+from maglev_hil.transport.plausibility import Bounds, FrameChecks, period_error
 
 #: SPEC §5, host: a Control request is retried after 20 ms without a reply, 3 tries in all.
 CONTROL_TIMEOUT_S = 0.020
@@ -89,6 +103,11 @@ ARMED_FRAME_WAIT_S = 0.050
 #: Frames whose arrival times place the loop's deadlines, and the margin after them.
 PHASE_FRAMES = 16
 PHASE_MARGIN_NS = 20_000
+#: How long arm waits for a Status round received after SetWatchdog's or Arm's reply (a rig
+#: sends one every STATUS_PERIOD_MS; ten periods leave room for a stalled emulated rig).
+PAGES_WAIT_S = 10 * STATUS_PERIOD_MS * 1e-3
+#: The Status pages arm reads: 3 (the watchdog in force), 5 (limits).
+_WATCHDOG_PAGE, _LIMITS_PAGE = 3, 5
 _LATE_WINDOW = 200  # frames per window of the best-latency estimate (two windows kept)
 _REBASE_FRAMES = 3  # frames in a row this late: the latency itself changed
 _FAR = 1 << 62
@@ -109,6 +128,11 @@ class _ArmedByAnother(TransportError):
     """Arm refused because another host's session runs (no Disarm follows: it is theirs)."""
 
 
+class ImplausibleLinkError(LinkLostError):
+    """The rig's frames break a plausibility rule (`transport.plausibility`), or it
+    restarted (a new boot epoch): the run ends as a lost link, exit status 4."""
+
+
 class WireTransport(Transport):
     """A rig behind a byte stream or a CAN bus (the backend moves the messages).
 
@@ -124,7 +148,8 @@ class WireTransport(Transport):
 
     def __init__(self, period_s: float = 1e-3, codec: HostCodec | None = None,
                  watchdog_ms: int | None = None,
-                 command_limits_v: tuple[float, float] | None = None) -> None:
+                 command_limits_v: tuple[float, float] | None = None,
+                 plant: Any = None) -> None:
         super().__init__()
         if not period_s > 0.0:
             raise ValueError(f"period_s must be positive, got {period_s}")
@@ -141,6 +166,7 @@ class WireTransport(Transport):
         self.rig_status: dict[str, Any] = {}  # the latest Status pages' fields
         self.run_watchdog_ms: int | None = None  # what SetWatchdog's reply put in force
         self.status_pages = 0
+        self._checks = FrameChecks(period_s, Bounds.of_plant(plant), BEYOND_M)
         self._decoder: Any = None
         self._reset_link()
 
@@ -161,6 +187,8 @@ class WireTransport(Transport):
         self._window_n = 0
         self._behind = 0  # frames in a row that landed later than the best latency predicts
         self._behind_rx = 0  # (each received on its own, not in one burst after a host stall)
+        self._page_n = [0] * 16  # Status pages received, by page (freshness marks)
+        self._collected: list[tuple[int, int]] | None = None  # (seq, rig us) while arming
 
     @staticmethod
     def add_wire_arguments(group: Any) -> None:
@@ -174,7 +202,10 @@ class WireTransport(Transport):
                            type=bounded_int(WATCHDOG_MIN_MS, WATCHDOG_MAX_MS),
                            help="the watchdog the host asks the rig for before arming "
                                 "(SetWatchdog; default: 5 ms, or two periods if longer); the "
-                                "safety config's sensor timeout must fit inside it")
+                                "safety config's sensor timeout must fit inside it. The host "
+                                "arms only if the rig answers OK and its Status pages (after "
+                                "SetWatchdog and after Arm) show this watchdog in force and an "
+                                "overvoltage limit at or above the safety limits (docs/rig.md)")
 
     # -- backend hooks ---------------------------------------------------------------------
     @abstractmethod
@@ -239,13 +270,12 @@ class WireTransport(Transport):
         codec = self.codec
         self._drain()  # what queued since open (the pre-flight check): not a reply's delay
         if self.rig_state == _IDLE:
-            wd = self._request(codec.control(Opcode.SET_WATCHDOG, self.watchdog_ms))
-            if wd is not None and wd.result == Result.OK and wd.value != self.watchdog_ms:
-                raise TransportError(f"{self.where}: the rig keeps a {wd.value} ms watchdog, "
-                                     f"not the {self.watchdog_ms} ms asked for; not arming")
-            if wd is not None and wd.result == Result.OK:
-                self.run_watchdog_ms = wd.value  # the session's (the rig's default after)
+            self._set_watchdog()
+        # armed before this host's Arm went out (it has no session: another host's): a rig
+        # refuses Arm while armed by another, so a failed Arm then is no session of ours
+        theirs = self.rig_state == _ARMED and not codec.session
         reply = self._request(codec.arm_request())
+        mark = list(self._page_n)  # pages received from here on were sent after the Arm
         try:
             if reply is None:
                 raise TransportError(f"{self.where}: no reply to Arm")
@@ -259,22 +289,103 @@ class WireTransport(Transport):
                                      f"{self._refusal(reply)}") from None
             except ProtocolError as exc:
                 raise TransportError(f"{self.where}: bad Arm reply: {exc}") from None
-            self._await_armed(timeout_s)
+            self._await_armed(timeout_s, mark)
         except _ArmedByAnother:
             raise
         except TransportError:
-            # a late, lost or malformed reply may still have armed the rig for this host:
-            # Disarm, unless the rig's latest Status page names another host's session (on a
-            # shared bus a Disarm from here would end that host's run)
-            owner = self.rig_status.get("owner_tag", 0)
-            if not (self.rig_state == _ARMED and owner and owner != codec.tag):
-                with contextlib.suppress(TransportError):
-                    self._request(codec.control(Opcode.DISARM), tries=1)
-            codec.end_session()
+            self._disarm_failed_arm(theirs)
             raise
 
-    def _await_armed(self, timeout_s: float) -> None:
-        """After the Arm reply: the first armed frame, then the phase (`_lock_phase`)."""
+    def _set_watchdog(self) -> None:
+        """SetWatchdog, then a Status round sent after its reply: the watchdog in force must
+        be the one asked for (page 3), the rig's overvoltage limit at least the safety
+        limits (page 5), the rig's frame period the host's; TransportError (one line) if
+        not. Nothing is armed yet."""
+        asked = self.watchdog_ms
+        wd = self._request(self.codec.control(Opcode.SET_WATCHDOG, asked))
+        if wd is None:
+            raise TransportError(f"{self.where}: no reply to SetWatchdog({asked} ms) in "
+                                 f"{CONTROL_TRIES} tries of {CONTROL_TIMEOUT_S * 1e3:g} ms: the "
+                                 "watchdog in force is unknown; not arming")
+        if wd.result != Result.OK:
+            name = Result(wd.result).name if wd.result in set(Result) else str(wd.result)
+            raise TransportError(f"{self.where}: the rig answers SetWatchdog({asked} ms) with "
+                                 f"{name} (its watchdog in force: {wd.value} ms); not arming")
+        if wd.value != asked:
+            raise TransportError(f"{self.where}: the rig keeps a {wd.value} ms watchdog, "
+                                 f"not the {asked} ms asked for; not arming")
+        self.run_watchdog_ms = wd.value  # the session's (the rig's default after)
+        mark = list(self._page_n)
+        self._collected = []
+        try:
+            end = time.monotonic_ns() + int(PAGES_WAIT_S * 1e9)
+            while not (self._fresh_pages(mark, (_WATCHDOG_PAGE, _LIMITS_PAGE))
+                       and len(self._collected) >= PHASE_FRAMES):
+                self._next_frame(end, self._no_pages(mark, "SetWatchdog"))
+            frames = self._collected
+        finally:
+            self._collected = None
+        self._check_promises("after SetWatchdog")
+        if (why := period_error(frames, self.period_s)) is not None:
+            raise TransportError(f"{self.where}: {why}; not arming")
+
+    def _fresh_pages(self, mark: list[int], pages: tuple[int, ...]) -> bool:
+        """Whether each of `pages` came again since `mark` (a copy of `_page_n`)."""
+        n = self._page_n
+        return all(n[p] > mark[p] for p in pages)
+
+    def _no_pages(self, mark: list[int], after: str) -> str:
+        missing = [str(p) for p in (_WATCHDOG_PAGE, _LIMITS_PAGE) if self._page_n[p] <= mark[p]]
+        if not missing:
+            return f"fewer than {PHASE_FRAMES} frames within {PAGES_WAIT_S:g} s of {after}"
+        return (f"no Status page {' or '.join(missing)} within {PAGES_WAIT_S:g} s of {after}'s "
+                f"reply (a rig sends them every {STATUS_PERIOD_MS} ms): the watchdog and "
+                "limits in force are unknown; not arming")
+
+    def _check_promises(self, when: str) -> None:
+        """The watchdog in force (Status page 3) is the one asked for, and the rig's
+        overvoltage limit (page 5) admits the safety limits (`max_command_v`): a host allowed
+        to send what the rig refuses would fault it mid-run. No limit: a warning."""
+        st = self.rig_status
+        asked, wd = self.watchdog_ms, st.get("watchdog_ms")
+        if wd != asked:
+            raise TransportError(f"{self.where}: the rig's watchdog in force is {wd} ms "
+                                 f"(Status page 3, {when}), not the {asked} ms asked for "
+                                 "(another host's SetWatchdog?); not arming")
+        ov = st.get("overvoltage_mv")
+        need = self.max_command_v
+        if ov == OVERVOLTAGE_NONE:
+            line = (f"{self.where}: the rig reports no overvoltage limit (Status page 5): "
+                    "nothing on the rig stops a command beyond the host's safety limits")
+            if line not in self.warnings:
+                self.warnings.append(line)
+        elif ov is not None and need is not None and round(need * 1000) > ov:
+            raise TransportError(f"{self.where}: the rig's overvoltage limit is {ov / 1000:g} V "
+                                 f"(Status page 5, {when}), below the safety limit "
+                                 f"{need:g} V the host may command; not arming (narrow "
+                                 "voltage.min_v / max_v in the safety config)")
+
+    def _disarm_failed_arm(self, theirs: bool) -> None:
+        """After an Arm that failed once sent: Disarm at once (docs/rig.md, "A failed Arm"),
+        unless the rig was armed by another host before this host's Arm went out (`theirs`):
+        then the Arm cannot have opened a session of this host's, and a Disarm would end
+        the other host's run. Otherwise the host cannot tell whether the rig armed for it
+        (no reply, a garbled one) and the coils come first: a Disarm is always allowed
+        (SPEC §5) and leaves an IDLE or FAULTED rig as it is. No waiting for a Status page
+        to name the owner: the rig's watchdog runs from the Arm, and under load the wait
+        outlasted it."""
+        codec = self.codec
+        try:
+            if codec.session or not theirs:
+                self._request(codec.control(Opcode.DISARM))
+        except TransportError:
+            pass  # best effort: the rig's watchdog acts
+        finally:
+            codec.end_session()
+
+    def _await_armed(self, timeout_s: float, mark: list[int]) -> None:
+        """After the Arm reply: the first armed frame, then the phase (`_lock_phase`) and
+        the checks of a Status round sent after the Arm."""
         wait_s = max(timeout_s, ARMED_FRAME_WAIT_S)
         end = time.monotonic_ns() + int(wait_s * 1e9)
         self._fresh = None
@@ -286,7 +397,7 @@ class WireTransport(Transport):
             if f.faulted:
                 raise TransportError(f"{self.where}: the rig faulted right after Arm: "
                                      f"{rig_faults.describe(self.rig_faults)}")
-        self._lock_phase(f)
+        self._lock_phase(f, mark)
         self._start_counting()
 
     def _next_frame(self, end_ns: int, why: str) -> SensorSample:
@@ -301,28 +412,44 @@ class WireTransport(Transport):
                 self._fresh = None
                 return f
 
-    def _lock_phase(self, first: SensorSample) -> None:
+    def _lock_phase(self, first: SensorSample, mark: list[int]) -> None:
         """Return when the loop, starting its deadlines one period from now, wakes just before
-        the rig's frames arrive: PHASE_FRAMES frames are answered at once with disabled
-        commands (0 V; they feed the watchdog) while their arrival times are taken; the
-        deadline goes PHASE_MARGIN_NS before the 10th percentile of the arrival phase. The
-        read then waits (in `select`, bounded by half a period) for the frame and answers it
-        the moment it lands; a rig that is late by up to half a period still makes its cycle."""
+        the rig's frames arrive: frames are answered at once with disabled commands (0 V;
+        they feed the watchdog) while their arrival times are taken, for PHASE_FRAMES frames
+        and until the Status pages 3 and 5 sent after the Arm came (`_check_promises`: a
+        third host's SetWatchdog between this host's and its Arm shows here); the rig's
+        frame period is checked on them. The deadline goes PHASE_MARGIN_NS before the 10th
+        percentile of the arrival phase of the last PHASE_FRAMES. The read then waits (in
+        `select`, bounded by half a period) for the frame and answers it the moment it
+        lands; a rig that is late by up to half a period still makes its cycle."""
         period = self.period_ns
         codec, send = self.codec, self._link_send
         send(codec.coil_command(first.seq, 0.0, 0.0, False))
         rx = [first.rx_ns]
-        while len(rx) < PHASE_FRAMES:
-            f = self._next_frame(time.monotonic_ns() + max(3 * period, 50_000_000),
-                                 "the rig went silent right after Arm")
-            send(codec.coil_command(f.seq, 0.0, 0.0, False))
-            if f.faulted:
-                raise TransportError(f"{self.where}: the rig faulted right after Arm: "
-                                     f"{rig_faults.describe(self.rig_faults)}")
-            if not f.armed:
-                raise TransportError(f"{self.where}: the rig dropped ARMED right after Arm "
-                                     f"(status 0x{f.status:x})")
-            rx.append(f.rx_ns)
+        self._collected = []
+        pages = (_WATCHDOG_PAGE, _LIMITS_PAGE)
+        end = time.monotonic_ns() + int(PAGES_WAIT_S * 1e9)
+        try:
+            while len(rx) < PHASE_FRAMES or not self._fresh_pages(mark, pages):
+                if time.monotonic_ns() >= end:
+                    raise TransportError(f"{self.where}: {self._no_pages(mark, 'Arm')}")
+                f = self._next_frame(time.monotonic_ns() + max(3 * period, 50_000_000),
+                                     "the rig went silent right after Arm")
+                send(codec.coil_command(f.seq, 0.0, 0.0, False))
+                if f.faulted:
+                    raise TransportError(f"{self.where}: the rig faulted right after Arm: "
+                                         f"{rig_faults.describe(self.rig_faults)}")
+                if not f.armed:
+                    raise TransportError(f"{self.where}: the rig dropped ARMED right after "
+                                         f"Arm (status 0x{f.status:x})")
+                rx.append(f.rx_ns)
+            frames = self._collected
+        finally:
+            self._collected = None
+        self._check_promises("after Arm")
+        if (why := period_error(frames, self.period_s)) is not None:
+            raise TransportError(f"{self.where}: {why}; not arming")
+        rx = rx[-PHASE_FRAMES:]
         r0 = rx[0]
         phases = sorted((a - r0) - round((a - r0) / period) * period for a in rx)
         target = r0 + phases[(len(phases) - 1) // 10] - PHASE_MARGIN_NS
@@ -370,6 +497,7 @@ class WireTransport(Transport):
         if not self._running:
             self._running = True
             self._lost0 = self._clock.lost
+            self._checks.reset()
 
     def _read_internal(self, deadline_ns: int, now_ns: int) -> SensorSample | None:
         if not self._running:  # a dry run: no arm; what queued before the first read is
@@ -480,11 +608,17 @@ class WireTransport(Transport):
             self.rig_state, self.rig_faults = page.state, page.faults
         elif isinstance(page, StatusSession):
             if self._boot_epoch is not None and page.boot_epoch != self._boot_epoch:
-                self._clock.reset()  # the rig restarted: its seq and clock start afresh
+                # SPEC §5: the rig restarted; its session is gone and the link is lost (no
+                # Disarm follows: a session the rig opens now is not this host's)
+                self.codec.end_session()
+                raise ImplausibleLinkError(
+                    f"{self.where}: the rig restarted (boot epoch {self._boot_epoch} -> "
+                    f"{page.boot_epoch} in Status page 4): its session is gone, link lost")
             self._boot_epoch = page.boot_epoch
         for name in getattr(page, "__slots__", ()):
             if name != "counter":
                 self.rig_status[name] = getattr(page, name)
+        self._page_n[getattr(page, "PAGE", 15) & 15] += 1
 
     def _on_frame(self, frame: SensorFrame, rx_ns: int) -> None:
         seq8, ts, x1, x1b, status = self.codec.sample(frame)
@@ -516,10 +650,15 @@ class WireTransport(Transport):
         else:
             self._behind = 0
         self._fresh_arrival_ns = min(rx_ns, t_us * 1000 + best)  # when it landed
+        if self._collected is not None:
+            self._collected.append((seq, t_us))
         if not self._running:
             self._fresh = SensorSample(seq & 0xFFFF, t_us, x1, x1b, status,
                                        self.rig_faults if status & STATUS_FAULTED else 0, rx_ns)
             return
+        why = self._checks.feed(seq, t_us, x1, bool(status & STATUS_UPPER_VALID), rx_ns)
+        if why is not None:
+            raise ImplausibleLinkError(f"{self.where}: {why}")
         st.link_lost_frames = self._clock.lost - self._lost0
         if offset - best > self.period_ns // 2:  # late: behind what the best latency predicts
             st.late_frames += 1
