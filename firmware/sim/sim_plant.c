@@ -58,11 +58,12 @@ static float accel(const sim_plant *s, float x1, float x2, float c)
  * inside the step (plant.advance_rig). */
 static void rk4(sim_plant *s, float h)
 {
-    float hh = 0.5f * h, x1 = s->x1, x2 = s->x2, u = s->u, du = s->ue - u;
+    float hh = 0.5f * h, x1 = s->x1, x2 = s->x2, u = s->u, du = 0.0f; /* no lag: ue = u */
     float e_half = 0.0f, e_full, c1, c2, c4, k1, k2, k3, k4, x1b, x2b, x1c, x2c, x1d, x2d;
     if (s->p.coil_tau_s > 0.0f) {
         float x = hh / s->p.coil_tau_s;
         e_half = x <= 0.5f ? exp_neg(x) : 0.0f; /* a lag under a sub-step: gone */
+        du = s->ue - u;
     }
     e_full = e_half * e_half;
     c1 = (u + du) * s->inv_ma;
