@@ -16,7 +16,7 @@ PERIOD_US ?= 1000
 WATCHDOG_MS ?= 5
 SEED ?= 1
 BUILD ?= build
-B := $(BUILD)/p$(PERIOD_US)
+B := $(BUILD)/p$(PERIOD_US)-w$(WATCHDOG_MS)-s$(SEED)
 PROTO := ../firmware_protocol/c
 
 ARCH := -mcpu=cortex-m4 -mthumb -mfloat-abi=hard -mfpu=fpv4-sp-d16

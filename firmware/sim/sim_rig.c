@@ -2,8 +2,10 @@
  * The simulated rig behind the HAL's sensor and coil calls: the plant of sim_plant.c
  * advanced to the board's clock at each sample and each change of the coil voltage. With
  * a board's fw_hal_time_us this makes any board (QEMU's included) a rig a host can close
- * the loop with. Build-time parameters: SIM_SEED, SIM_NOISE_STD_M.
+ * the loop with. Build-time parameters: SIM_SEED (or sim_rig_seed), SIM_NOISE_STD_M.
  */
+#include "sim_rig.h"
+
 #include "fw_hal.h"
 #include "sim_plant.h"
 
@@ -13,12 +15,18 @@
 
 static sim_plant plant;
 static uint8_t started;
+static uint32_t seed = SIM_SEED;
+
+void sim_rig_seed(uint32_t s)
+{
+    seed = s;
+}
 
 static void start(void)
 {
     sim_params p;
     sim_default_params(&p);
-    p.seed = SIM_SEED;
+    p.seed = seed;
 #ifdef SIM_NOISE_STD_M
     p.noise_std_m = SIM_NOISE_STD_M;
 #endif

@@ -92,6 +92,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--slcan-pty", action="store_true",
                    help="CAN mapping behind slcan adapters emulated on new ptys (for the "
                         "host's python-can 'slcan' interface); prints each pty on stdout")
+    g.add_argument("--qemu", action="store_true",
+                   help="the rig firmware of firmware/ on QEMU's Cortex-M4 (mps2-an386) with "
+                        "its simulated rig (Table I), its UART on a new pty; prints the "
+                        "host's end on stdout (needs gcc-arm-none-eabi, "
+                        "libnewlib-arm-none-eabi, qemu-system-arm; docs/firmware.md)")
     g.add_argument("--interface", metavar="I", default=None,
                    help="CAN mapping on a python-can bus of this interface (python-can's "
                         "config loader completes the rest)")
@@ -181,6 +186,8 @@ def _links(args: argparse.Namespace) -> list[str]:
         chosen.append("--port")
     if args.slcan_pty:
         chosen.append("--slcan-pty")
+    if args.qemu:
+        chosen.append("--qemu")
     if args.interface is not None or args.channel is not None:
         chosen.append("--interface/--channel")
     return chosen
@@ -212,7 +219,8 @@ def _say(line: str) -> None:
 def main(args: argparse.Namespace) -> int:
     links = _links(args)
     if len(links) != 1:
-        return fail("rig: give exactly one link: --pty, --port, --slcan-pty or --interface "
+        return fail("rig: give exactly one link: --pty, --port, --slcan-pty, --qemu or "
+                    "--interface "
                     f"(got {', '.join(links) or 'none'})")
     if args.hosts != 1 and not args.slcan_pty:
         return fail("rig: --hosts applies to --slcan-pty only")
@@ -225,6 +233,8 @@ def main(args: argparse.Namespace) -> int:
         return fail(f"--inject: {exc}")
     period_s = 1.0 / args.rate_hz
     watchdog_ms = args.watchdog_ms if args.watchdog_ms is not None else watchdog_ms_for(period_s)
+    if args.qemu:
+        return _qemu(args, period_s, watchdog_ms)
     if args.firmware == "c":
         return _c_rig(args, period_s, watchdog_ms)
     major, minor = args.protocol_version or (PROTOCOL_MAJOR, PROTOCOL_MINOR)
@@ -317,6 +327,37 @@ def _c_rig(args: argparse.Namespace, period_s: float, watchdog_ms: int) -> int:
         return run(args, period_s, watchdog_ms, cpu)
     except CRigError as exc:
         return fail(f"rig: {exc}", exitcodes.TRANSPORT_ERROR)
+
+
+def _qemu(args: argparse.Namespace, period_s: float, watchdog_ms: int) -> int:
+    """The firmware on QEMU's Cortex-M4 (rig.qemu): its own rig, plant and clock."""
+    from maglev_hil.rig.qemu import QemuError, run
+
+    unsupported = [flag for flag, on in (
+        ("--firmware c", args.firmware != "python"),
+        ("--plant", Path(args.plant).resolve() != Path(DEFAULT_PLANT).resolve()),
+        ("--noise-std", args.noise_std is not None), ("--inject", bool(args.inject)),
+        ("--protocol-version", args.protocol_version is not None),
+        ("--out-of-range", args.out_of_range is not None), ("--log", args.log is not None),
+        ("--json", args.json),
+        ("--drop/--corrupt/--duplicate/--reorder/--delay/--silent/--kill-at",
+         _faults(args).any or args.kill_at is not None)) if on]
+    if unsupported:
+        return fail(f"rig: {unsupported[0]} is not offered by --qemu (the firmware's simulated "
+                    "rig is Table I, built in; the Python rig has the rest)")
+    cpu = args.cpu
+    if args.rt and cpu is None:
+        import os
+
+        cpus = sorted(os.sched_getaffinity(0))
+        cpu = cpus[0] if len(cpus) > 1 else None
+    try:
+        return run(period_s, watchdog_ms, args.boot_epoch, args.seed, args.duration,
+                   args.rt_priority if args.rt else None, cpu, _say)
+    except QemuError as exc:
+        return fail(f"rig: {exc}", exc.status)
+    except OSError as exc:
+        return fail(f"rig: qemu-system-arm: {exc.strerror or exc}", exitcodes.TRANSPORT_ERROR)
 
 
 def _summary(args: argparse.Namespace, rig: Rig, endpoint: RigEndpoint, loop: RigLoop,

@@ -3,10 +3,14 @@
  * counter), the CMSDK UART0 with interrupts and a ring buffer each way, PRIMASK critical
  * sections, WFI. main: the firmware's loop (fw_rig.h) with the simulated rig (sim/) as its
  * sensor and coils. Build-time: FW_PERIOD_US (default 1000), FW_WATCHDOG_MS (default 5).
+ * Boot-time, from the last words of the code memory (a real board's non-volatile
+ * configuration; QEMU writes them with `-device loader`, maglev_hil/rig/qemu.py): the boot
+ * epoch at NV_BOOT_EPOCH and the simulated sensor's noise seed at NV_SEED (0: unset).
  */
 #include "cmsdk.h"
 #include "fw_hal.h"
 #include "fw_rig.h"
+#include "sim_rig.h"
 
 #ifndef FW_PERIOD_US
 #define FW_PERIOD_US 1000u
@@ -16,6 +20,8 @@
 #endif
 #define CYCLES_PER_US (SYSCLK_HZ / 1000000u)
 #define RELOAD (CYCLES_PER_US * FW_PERIOD_US)
+#define NV_BOOT_EPOCH (*(volatile const uint32_t *)0x000FFFF0u)
+#define NV_SEED (*(volatile const uint32_t *)0x000FFFF4u)
 #define RX_SIZE 256u /* powers of two: the indices wrap by masking */
 #define TX_SIZE 512u
 
@@ -128,7 +134,10 @@ int main(void)
 {
     mp_rig_config cfg = {0};
     cfg.node_id = 1;
-    cfg.boot_epoch = 0;
+    cfg.boot_epoch = (uint16_t)NV_BOOT_EPOCH;
+    if (NV_SEED) {
+        sim_rig_seed(NV_SEED);
+    }
     cfg.watchdog_ms = FW_WATCHDOG_MS;
     cfg.overvoltage_mv = MP_OVERVOLTAGE_NONE;
     cfg.fw_major = 0;
