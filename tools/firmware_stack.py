@@ -8,7 +8,8 @@ handler's ``main`` and each interrupt handler) and adds, for the interrupts that
 each (104 bytes with the FPU's context). Recursion, an indirect call or a dynamic frame
 makes a bound impossible: each is reported, never guessed.
 
-    python tools/firmware_stack.py firmware/build/p1000/fw   # a build's object directory
+    python tools/firmware_stack.py          # the 1 kHz build (made if needed)
+    python tools/firmware_stack.py --objects DIR --json   # a build's object directory
 """
 
 from __future__ import annotations
@@ -98,11 +99,22 @@ def report(obj_dir: Path) -> dict:
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("objects", type=Path, help="a firmware build's object directory")
+    ap.add_argument("--objects", type=Path, default=None,
+                    help="a firmware build's object directory (default: make the 1 kHz "
+                         "build, firmware/build/p1000-w5-s1/fw)")
     ap.add_argument("--json", action="store_true")
     args = ap.parse_args(argv)
     try:
-        r = report(args.objects)
+        objects = args.objects
+        if objects is None:
+            from maglev_hil.rig.qemu import QemuError, build
+
+            try:
+                objects = build(1000, 5).parent / "fw"
+            except QemuError as exc:
+                print(f"firmware_stack: {exc}", file=sys.stderr)
+                return 2
+        r = report(objects)
     except (OSError, ValueError) as exc:
         print(f"firmware_stack: {exc}", file=sys.stderr)
         return 2

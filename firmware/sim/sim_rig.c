@@ -16,16 +16,28 @@
 static sim_plant plant;
 static uint8_t started;
 static uint32_t seed = SIM_SEED;
+static sim_params params;
+static uint8_t have_params;
 
 void sim_rig_seed(uint32_t s)
 {
     seed = s;
 }
 
+void sim_rig_params(const sim_params *p)
+{
+    params = *p;
+    have_params = 1;
+}
+
 static void start(void)
 {
     sim_params p;
-    sim_default_params(&p);
+    if (have_params) {
+        p = params;
+    } else {
+        sim_default_params(&p);
+    }
     p.seed = seed;
 #ifdef SIM_NOISE_STD_M
     p.noise_std_m = SIM_NOISE_STD_M;

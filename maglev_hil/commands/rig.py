@@ -94,7 +94,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "host's python-can 'slcan' interface); prints each pty on stdout")
     g.add_argument("--qemu", action="store_true",
                    help="the rig firmware of firmware/ on QEMU's Cortex-M4 (mps2-an386) with "
-                        "its simulated rig (Table I), its UART on a new pty; prints the "
+                        "its simulated rig (--plant's, in single precision), its UART on a "
+                        "new pty; prints the "
                         "host's end on stdout (needs gcc-arm-none-eabi, "
                         "libnewlib-arm-none-eabi, qemu-system-arm; docs/firmware.md)")
     g.add_argument("--interface", metavar="I", default=None,
@@ -234,7 +235,7 @@ def main(args: argparse.Namespace) -> int:
     period_s = 1.0 / args.rate_hz
     watchdog_ms = args.watchdog_ms if args.watchdog_ms is not None else watchdog_ms_for(period_s)
     if args.qemu:
-        return _qemu(args, period_s, watchdog_ms)
+        return _qemu(args, pc, period_s, watchdog_ms)
     if args.firmware == "c":
         return _c_rig(args, period_s, watchdog_ms)
     major, minor = args.protocol_version or (PROTOCOL_MAJOR, PROTOCOL_MINOR)
@@ -329,22 +330,21 @@ def _c_rig(args: argparse.Namespace, period_s: float, watchdog_ms: int) -> int:
         return fail(f"rig: {exc}", exitcodes.TRANSPORT_ERROR)
 
 
-def _qemu(args: argparse.Namespace, period_s: float, watchdog_ms: int) -> int:
+def _qemu(args: argparse.Namespace, pc: Any, period_s: float, watchdog_ms: int) -> int:
     """The firmware on QEMU's Cortex-M4 (rig.qemu): its own rig, plant and clock."""
     from maglev_hil.rig.qemu import QemuError, run
 
     unsupported = [flag for flag, on in (
         ("--firmware c", args.firmware != "python"),
-        ("--plant", Path(args.plant).resolve() != Path(DEFAULT_PLANT).resolve()),
-        ("--noise-std", args.noise_std is not None), ("--inject", bool(args.inject)),
+        ("--inject", bool(args.inject)),
         ("--protocol-version", args.protocol_version is not None),
         ("--out-of-range", args.out_of_range is not None), ("--log", args.log is not None),
         ("--json", args.json),
         ("--drop/--corrupt/--duplicate/--reorder/--delay/--silent/--kill-at",
          _faults(args).any or args.kill_at is not None)) if on]
     if unsupported:
-        return fail(f"rig: {unsupported[0]} is not offered by --qemu (the firmware's simulated "
-                    "rig is Table I, built in; the Python rig has the rest)")
+        return fail(f"rig: {unsupported[0]} is not offered by --qemu (the Python rig injects "
+                    "faults and writes the records)")
     cpu = args.cpu
     if args.rt and cpu is None:
         import os
@@ -352,8 +352,8 @@ def _qemu(args: argparse.Namespace, period_s: float, watchdog_ms: int) -> int:
         cpus = sorted(os.sched_getaffinity(0))
         cpu = cpus[0] if len(cpus) > 1 else None
     try:
-        return run(period_s, watchdog_ms, args.boot_epoch, args.seed, args.duration,
-                   args.rt_priority if args.rt else None, cpu, _say)
+        return run(period_s, watchdog_ms, args.boot_epoch, args.seed, pc, args.noise_std,
+                   args.duration, args.rt_priority if args.rt else None, cpu, _say)
     except QemuError as exc:
         return fail(f"rig: {exc}", exc.status)
     except OSError as exc:

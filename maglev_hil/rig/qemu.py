@@ -6,9 +6,10 @@ libnewlib-arm-none-eabi; `tools/setup_firmware_toolchain.sh`), starts qemu-syste
 ``-serial pty``, holds the pty's slave open (QEMU drops what it sends while no one has the
 pty open, and notices a host that opens it only up to a second later: a host's first
 GetVersion would go unanswered) and prints its path on stdout, as `rig --pty` does. The
-period is the firmware's build-time FW_PERIOD_US; the boot epoch and the sensor's seed are
-written into the board's memory at reset (`-device loader`), where a real board keeps its
-non-volatile configuration. docs/firmware.md.
+period is the firmware's build-time FW_PERIOD_US; the boot epoch, the sensor's seed and
+the simulated rig's parameters (the plant config: Table I or another, its coil lag, force,
+initial state and sensor) are written into the board's memory at reset (`-device loader`),
+where a real board keeps its non-volatile configuration. docs/firmware.md.
 """
 
 from __future__ import annotations
@@ -18,6 +19,7 @@ import os
 import re
 import shutil
 import signal
+import struct
 import subprocess
 import termios
 import time
@@ -27,10 +29,15 @@ from pathlib import Path
 from types import FrameType
 from typing import Any
 
+from maglev_hil.config import PlantConfig
+
 #: firmware/ of this checkout (the package is used from its source tree)
 FIRMWARE_DIR = Path(__file__).resolve().parents[2] / "firmware"
-#: where the board reads its boot epoch and seed (firmware/board/mps2_an386/board.c)
-NV_BOOT_EPOCH, NV_SEED = 0x000FFFF0, 0x000FFFF4
+#: where the board reads its boot epoch, seed and rig (firmware/board/mps2_an386/board.c)
+NV_BOOT_EPOCH, NV_SEED, NV_SIM = 0x000FFFF0, 0x000FFFF4, 0x000FFF00
+SIM_NV_MAGIC = 0x504D4953
+#: firmware/sim/sim_plant.h's sim_params: 15 floats, delay_samples, seed
+_SIM_PARAMS = struct.Struct("<15fB3xI")
 SYSCLK_HZ = 25_000_000
 _PTY_LINE = re.compile(r"char device redirected to (/dev/\S+)")
 PACKAGES = {"arm-none-eabi-gcc": "gcc-arm-none-eabi (and libnewlib-arm-none-eabi)",
@@ -88,11 +95,27 @@ def period_us_of(period_s: float) -> int:
     return us
 
 
-def qemu_command(elf: Path, boot_epoch: int, seed: int) -> list[str]:
+def sim_words(plant: PlantConfig, noise_std_m: float | None) -> list[int]:
+    """The simulated rig's parameters as the board reads them: the magic, then sim_params
+    in 32-bit little-endian words."""
+    p, sensor = plant.params, plant.sensor
+    packed = _SIM_PARAMS.pack(
+        p.m_kg, p.mu, p.g0_mps2, p.a, p.b_m, p.xi_star_m,
+        1.0 if p.gap_sign == "paper" else -1.0, p.u_min, p.u_max, plant.coil_tau_s,
+        plant.force_n, plant.x0[0], plant.x0[1],
+        sensor.noise_std_m if noise_std_m is None else noise_std_m, sensor.quantization_m,
+        sensor.delay_samples, 0)
+    return [SIM_NV_MAGIC, *struct.unpack(f"<{len(packed) // 4}I", packed)]
+
+
+def qemu_command(elf: Path, boot_epoch: int, seed: int, plant: PlantConfig,
+                 noise_std_m: float | None = None) -> list[str]:
+    words = [(NV_BOOT_EPOCH, boot_epoch), (NV_SEED, seed + 1),
+             *((NV_SIM + 4 * i, w) for i, w in enumerate(sim_words(plant, noise_std_m)))]
+    loaders = [a for addr, w in words
+               for a in ("-device", f"loader,addr={addr:#x},data={w:#x},data-len=4")]
     return ["qemu-system-arm", "-M", "mps2-an386", "-nographic", "-monitor", "none",
-            "-serial", "pty", "-kernel", str(elf),
-            "-device", f"loader,addr={NV_BOOT_EPOCH:#x},data={boot_epoch},data-len=4",
-            "-device", f"loader,addr={NV_SEED:#x},data={seed + 1},data-len=4"]
+            "-serial", "pty", "-kernel", str(elf), *loaders]
 
 
 def _realtime(priority: int | None, cpu: int | None) -> Callable[[], None]:
@@ -110,10 +133,10 @@ def _realtime(priority: int | None, cpu: int | None) -> Callable[[], None]:
     return pre
 
 
-def start(elf: Path, boot_epoch: int, seed: int, priority: int | None,
+def start(command: list[str], priority: int | None,
           cpu: int | None) -> tuple[subprocess.Popen[str], str]:
     """QEMU started; (the process, its pty's path)."""
-    proc = subprocess.Popen(qemu_command(elf, boot_epoch, seed), stdin=subprocess.DEVNULL,
+    proc = subprocess.Popen(command, stdin=subprocess.DEVNULL,
                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
                             preexec_fn=_realtime(priority, cpu))
     assert proc.stdout is not None
@@ -149,13 +172,13 @@ def hold(path: str) -> int:
     return fd
 
 
-def run(period_s: float, watchdog_ms: int, boot_epoch: int, seed: int,
-        duration_s: float | None, priority: int | None, cpu: int | None,
-        say: Callable[[str], None]) -> int:
+def run(period_s: float, watchdog_ms: int, boot_epoch: int, seed: int, plant: PlantConfig,
+        noise_std_m: float | None, duration_s: float | None, priority: int | None,
+        cpu: int | None, say: Callable[[str], None]) -> int:
     """The whole command: build, start, print the pty, run until SIGINT/SIGTERM, the
     duration or QEMU's end. 0, or QemuError."""
     elf = build(period_us_of(period_s), watchdog_ms)
-    proc, path = start(elf, boot_epoch, seed, priority, cpu)
+    proc, path = start(qemu_command(elf, boot_epoch, seed, plant, noise_std_m), priority, cpu)
     stopping = False
 
     def on_signal(signum: int, frame: FrameType | None) -> None:

@@ -5,7 +5,9 @@
  * sensor and coils. Build-time: FW_PERIOD_US (default 1000), FW_WATCHDOG_MS (default 5).
  * Boot-time, from the last words of the code memory (a real board's non-volatile
  * configuration; QEMU writes them with `-device loader`, maglev_hil/rig/qemu.py): the boot
- * epoch at NV_BOOT_EPOCH and the simulated sensor's noise seed at NV_SEED (0: unset).
+ * epoch at NV_BOOT_EPOCH, the simulated sensor's noise seed at NV_SEED (0: unset) and the
+ * simulated rig's parameters at NV_SIM (sim_params after the word SIM_NV_MAGIC; without
+ * it, Table I).
  */
 #include "cmsdk.h"
 #include "fw_hal.h"
@@ -22,6 +24,8 @@
 #define RELOAD (CYCLES_PER_US * FW_PERIOD_US)
 #define NV_BOOT_EPOCH (*(volatile const uint32_t *)0x000FFFF0u)
 #define NV_SEED (*(volatile const uint32_t *)0x000FFFF4u)
+#define NV_SIM 0x000FFF00u
+#define SIM_NV_MAGIC 0x504D4953u /* "SIMP" */
 #define RX_SIZE 256u /* powers of two: the indices wrap by masking */
 #define TX_SIZE 512u
 
@@ -135,6 +139,9 @@ int main(void)
     mp_rig_config cfg = {0};
     cfg.node_id = 1;
     cfg.boot_epoch = (uint16_t)NV_BOOT_EPOCH;
+    if (*(volatile const uint32_t *)NV_SIM == SIM_NV_MAGIC) {
+        sim_rig_params((const sim_params *)(NV_SIM + 4u));
+    }
     if (NV_SEED) {
         sim_rig_seed(NV_SEED);
     }

@@ -1,0 +1,192 @@
+"""The rig firmware on a Cortex-M4 (firmware/, docs/firmware.md), built with Debian's
+arm-none-eabi toolchain and run on QEMU's mps2-an386: the shared scenarios replayed on the
+emulated M4 (the same observation lines as the Python rig and the POSIX harness), the
+image's size, stack and link map, the instructions per tick, the simulated rig's plant
+against the Python one, and the host's loop closed over a pty through QEMU's UART beside
+the same run against the Python rig.
+
+The toolchain is part of the set-up (tools/setup_firmware_toolchain.sh, run by the
+README's test command): where it is missing these tests fail, naming the packages.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import subprocess
+import sys
+from pathlib import Path
+
+import protocol_scenario
+import pytest
+from protocol_helpers import PROTO_DIR, ROOT
+
+from maglev_hil.plant import PlantParams, advance_rig
+from maglev_hil.rig import qemu
+
+sys.path.insert(0, str(ROOT / "tools"))
+import bench_qemu_loop  # noqa: E402
+import firmware_stack  # noqa: E402
+import fuzz_protocol  # noqa: E402
+
+SCENARIOS = sorted((PROTO_DIR / "scenarios").glob("*.txt"))
+QEMU = ["qemu-system-arm", "-M", "mps2-an386", "-nographic", "-monitor", "none",
+        "-serial", "none"]
+#: a 168 MHz Cortex-M4's cycles in one 1 ms tick
+BUDGET_CYCLES = 168_000
+
+
+@pytest.fixture(scope="module")
+def build(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """The firmware, the harness and the bench, 1 kHz, built into a fresh directory."""
+    missing = qemu.missing_tools()
+    if missing:
+        pytest.fail("the firmware tests need " + ", ".join(missing)
+                    + ": run tools/setup_firmware_toolchain.sh", pytrace=False)
+    root = tmp_path_factory.mktemp("fw")
+    subprocess.run(["make", "-s", "-j2", "-C", str(qemu.FIRMWARE_DIR), f"BUILD={root}",
+                    "PERIOD_US=1000", "WATCHDOG_MS=5"], check=True)
+    return qemu.build_dir(1000, 5, root)
+
+
+def _semihosted(elf: Path, *args: str, icount: bool = False) -> subprocess.CompletedProcess:
+    cfg = ",".join(["enable=on", "target=native", *(f"arg={a}" for a in args)])
+    return subprocess.run([*QEMU, *(["-icount", "shift=0"] if icount else []),
+                           "-semihosting-config", cfg, "-kernel", str(elf)],
+                          capture_output=True, text=True, timeout=120, cwd=ROOT)
+
+
+@pytest.mark.parametrize("path", SCENARIOS, ids=lambda p: p.stem)
+def test_scenarios_on_the_emulated_m4_match_the_python_rig_and_the_posix_harness(
+        build: Path, tmp_path: Path, path: Path) -> None:
+    """mp_harness.c compiled for the M4 (hard float, newlib over semihosting) runs the
+    scenario on QEMU's Cortex-M4: every observation line is the Python rig's and the
+    POSIX build's."""
+    m4 = _semihosted(build / "harness.elf", "mp_harness", "scenario",
+                     str(path.relative_to(ROOT)))
+    assert m4.returncode == 0, m4.stdout[-2000:]
+    m4_lines = m4.stdout.splitlines()
+    posix = subprocess.run([str(fuzz_protocol.build_harness(tmp_path)),
+                            "scenario", str(path)], capture_output=True, text=True,
+                           timeout=60).stdout.splitlines()
+    py = protocol_scenario.run(path)
+    assert m4_lines[-1].endswith(" 0 mismatches"), m4_lines[-1]
+    assert py.mismatches == [] and len(py.observations) > 20
+    assert m4_lines[:-1] == py.observations
+    assert m4_lines == posix
+
+
+def _symbols(elf: Path) -> set[str]:
+    out = subprocess.run(["arm-none-eabi-nm", "--defined-only", str(elf)], check=True,
+                         capture_output=True, text=True).stdout
+    return {line.split()[-1] for line in out.splitlines() if line.strip()}
+
+
+def test_the_image_has_no_heap_no_stdio_and_no_double_precision(build: Path) -> None:
+    symbols = _symbols(build / "fw.elf")
+    assert {"main", "fw_rig_tick", "mp_rig_stream_feed", "sim_measure"} <= symbols
+    heap_or_stdio = {s for s in symbols if re.fullmatch(
+        r"_?(malloc|free|calloc|realloc|_sbrk|sbrk|_malloc_r|_free_r|\w*printf\w*|puts|"
+        r"putchar|fputs|fwrite|_write|__sinit|_impure_ptr)", s)}
+    assert heap_or_stdio == set()
+    # software double arithmetic would link libgcc's __aeabi_d* / __*df3 helpers
+    assert {s for s in symbols if re.match(r"__aeabi_[dfl]2d|__aeabi_d|__\w+df\d", s)} == set()
+    mapped = (build / "fw.map").read_text()
+    kept = mapped.split("Linker script and memory map", 1)[1]
+    assert not re.search(r"\b(malloc|_sbrk|printf|free)\b", kept)
+    # the hard-float ABI and the proof of no double: the flags the objects were built with
+    flags = subprocess.run(["make", "-n", "-C", str(qemu.FIRMWARE_DIR), "-B",
+                            f"BUILD={build.parent}", f"{build}/fw/fw_rig.o"],
+                           capture_output=True, text=True, check=True).stdout
+    for flag in ("-mfloat-abi=hard", "-mfpu=fpv4-sp-d16", "-Wdouble-promotion", "-Werror"):
+        assert flag in flags
+
+
+def test_the_image_fits_and_its_worst_stack_is_bounded(build: Path) -> None:
+    out = subprocess.run(["arm-none-eabi-size", "-A", str(build / "fw.elf")], check=True,
+                         capture_output=True, text=True).stdout
+    sections = {p[0]: int(p[1]) for p in (ln.split() for ln in out.splitlines())
+                if len(p) == 3 and p[1].isdigit()}
+    flash = sections[".text"] + sections.get(".data", 0) + sections.get(".ARM.exidx", 0)
+    ram = sections.get(".data", 0) + sections[".bss"]
+    assert flash < 16 * 1024  # 9.8 KiB measured (GCC 12.2, -O2)
+    assert ram < 4 * 1024 and sections[".stack"] == 4096  # 1.2 KiB of state
+    stack = firmware_stack.report(build / "fw")
+    assert stack["thread_path"][:2] == ["main", "fw_rig_tick"]
+    assert 200 < stack["worst_bytes"] < 1024 < sections[".stack"]  # 784 bytes measured
+
+
+def test_instructions_per_tick_on_the_m4_are_a_small_part_of_a_168_mhz_budget(
+        build: Path) -> None:
+    """-icount shift=0: one instruction = 1 ns of virtual time; the bench times each tick
+    with SysTick and calibrates itself on a loop of 20,000 instructions."""
+    run = _semihosted(build / "bench.elf", icount=True)
+    text = run.stdout + run.stderr  # SYS_WRITE0 is QEMU's semihosting console: stderr
+    f = dict(zip(*[iter(text.split())] * 2, strict=True))
+    assert run.returncode == 0 and f.get("calib_20000") == "20000", text
+    assert f["state"] == "1" and f["missed"] == "0"  # armed, every command fresh
+    mean, worst, status = int(f["insns_mean"]), int(f["insns_max"]), int(f["insns_status"])
+    assert 1_000 < mean < 1.5 * mean < status <= worst < BUDGET_CYCLES // 10  # 4.8k, 9.6k
+    assert worst - status <= 40 * 2  # the worst tick is one with the Status pages
+
+
+def test_the_simulated_rigs_plant_in_single_precision_follows_the_python_plant(
+        tmp_path: Path) -> None:
+    exe = tmp_path / "sim_check"
+    fw = qemu.FIRMWARE_DIR
+    subprocess.run(["gcc", "-std=c99", "-Wall", "-Wextra", "-Werror", "-Wdouble-promotion",
+                    "-O2", f"-I{fw / 'sim'}", str(fw / "test" / "sim_check.c"),
+                    str(fw / "sim" / "sim_plant.c"), "-o", str(exe)], check=True)
+    p = PlantParams()
+    k = {"inv_ma": 1 / (p.m_kg * p.a), "gap0": p.gap0_m, "sign": 1.0, "mu": p.mu,
+         "g0": p.g0_mps2, "accel": 0.0}
+    steps = [(0, 0.5), (2_000, 0.05), (20_000, 0.0), (35_000, 0.03), (50_000, 0.0)]
+    for tau in (0.0, 0.002):
+        lines = [f"{t} {u}" + (f" {tau}" if i == 0 else "") for i, (t, u) in enumerate(steps)]
+        out = subprocess.run([str(exe)], input="\n".join(lines) + "\n", capture_output=True,
+                             text=True, check=True).stdout.split("\n")
+        x1, x2, ue = -5e-3, 0.0, 0.0
+        for (t0, u), (t1, _), line in zip(steps, steps[1:], out[1:], strict=False):
+            n = (t1 - t0) // 250
+            x1, x2, ue = advance_rig(x1, x2, ue, u, (t1 - t0) * 1e-6, tau=tau, substeps=n,
+                                     **k)
+            t, c1, c2 = line.split()
+            assert int(t) == t1
+            assert abs(float(c1) - x1) < 2e-7 and abs(float(c2) - x2) < 2e-5, (tau, t1)
+        assert x1 > 5e-3  # the disc was lifted: the comparison covers flight
+
+
+def _free_run_reference(tmp_path: Path, rate_hz: float, duration_s: float) -> dict:
+    """The same controller and plant on the Python rig model in free run (the virtual
+    transport, one period per cycle: no timing, so the same figures every time)."""
+    safety = tmp_path / "free-run.yaml"
+    safety.write_text("sensor:\n  timeout_frames: 2\n")  # inside its 5 ms watchdog
+    out = subprocess.run([sys.executable, "-m", "maglev_hil", "--transport", "virtual",
+                          "--free-run", "--rate-hz", f"{rate_hz:g}", "--duration",
+                          f"{duration_s:g}", "--safety", str(safety), "--json"],
+                         capture_output=True, text=True, check=True, cwd=ROOT)
+    return json.loads(out.stdout)["metrics"]  # type: ignore[no-any-return]
+
+
+def test_the_host_closes_the_loop_through_qemu_beside_the_python_rig(tmp_path: Path) -> None:
+    """The main job over the pty against `maglev-hil rig --qemu`, 3 s at 500 Hz, with the
+    shared machine's watchdog and sensor timeout: a 12-byte command takes ~0.5 ms through
+    QEMU's UART, so at 1 kHz a loaded machine lands one in ten in the tick after the next
+    (docs/firmware.md); at 500 Hz it lands in its own, and the default controller's
+    pre-arm check passes at 2 ms. The run completes, lifts the disc from its support into
+    the settling band and holds it; beside the Python rig model's run of the same
+    controller (free run, the reference), the rise time (the first 30 ms, before a later
+    stall of this machine can move the disc) agrees within three periods (measured: 24-28
+    against 28 ms; the firmware's plant is single precision, its noise another stream, its
+    link slower) and the integrated error within the spread of the machine's stalls.
+    (Against the Python rig over a pty, both timed, tools/bench_qemu_loop.py.)"""
+    if qemu.missing_tools():
+        pytest.fail("needs " + ", ".join(qemu.missing_tools()), pytrace=False)
+    ref = _free_run_reference(tmp_path, 500.0, 3.0)
+    q = bench_qemu_loop.one_run("qemu", 500.0, 3.0, 0, tmp_path)
+    assert q["status"] == 0, q
+    assert q["settling_s"] is not None and q["final_abs_x1_um"] < 500.0, q
+    assert q["cycles"] > 1_200, q  # of 1,500: the rest skipped in stalls
+    assert q["missed_share"] < 0.5, q
+    assert abs(q["rise_s"] - ref["rise_time_s"]) <= 0.006, (q, ref)
+    assert 0.8 < q["iae_um_s"] / (ref["iae_m_s"] * 1e6) < 4, (q, ref)  # 1.1-1.25 measured
