@@ -7,6 +7,7 @@
 #     $(B)/harness.elf  firmware_protocol/c/mp_harness.c on the M4 (semihosting: stdio,
 #                       files), for the scenario replay
 #     $(B)/bench.elf    the tick counted on the M4 (QEMU -icount, semihosting output)
+#   make posix          $(B)/fw_posix: the same firmware with the POSIX HAL, for the host
 #   make size         arm-none-eabi-size of fw.elf
 
 CROSS ?= arm-none-eabi-
@@ -39,7 +40,10 @@ HARNESS_OBJ := $(addprefix $(B)/harness/,maglev_protocol.o mp_rig.o mp_harness.o
 vpath %.c core sim board/mps2_an386 test $(PROTO)
 DEPS := $(wildcard core/*.h sim/*.h board/mps2_an386/*.h $(PROTO)/*.h) Makefile
 
-.PHONY: all size clean
+HOST_CC ?= cc
+POSIX_SRC := $(CORE) $(SIM) posix/posix_hal.c
+
+.PHONY: all size clean posix
 all: $(B)/fw.elf $(B)/harness.elf $(B)/bench.elf
 
 $(B)/fw/%.o: %.c $(DEPS)
@@ -64,6 +68,13 @@ $(B)/bench.elf: $(BENCH_OBJ) board/mps2_an386/link.ld
 
 $(B)/harness.elf: $(HARNESS_OBJ) test/harness.ld
 	$(CC) $(ARCH) -nostartfiles -T test/harness.ld --specs=rdimon.specs $(HARNESS_OBJ) -o $@
+
+posix: $(B)/fw_posix
+
+$(B)/fw_posix: $(POSIX_SRC) $(DEPS)
+	@mkdir -p $(@D)
+	$(HOST_CC) -std=c99 -Wall -Wextra -Werror -Wdouble-promotion -O2 -I core -I sim \
+	    -I $(PROTO) $(POSIX_SRC) -o $@
 
 size: $(B)/fw.elf
 	$(SIZE) $<

@@ -101,6 +101,8 @@ SHORT_RUN: dict[str, dict[str, str]] = {
     "tools/bench_sim.py": {"--runs": "2", "--ref-runs": "1", "--duration": MAIN_DURATION_S},
     "tools/check_recording.py": {"--duration": MAIN_DURATION_S},
     "tools/fuzz_protocol.py": {"--inputs": "1000"},
+    "tools/bench_qemu_loop.py": {"--rounds": "1", "--rates": "500", "--duration": MAIN_DURATION_S},
+    "tools/firmware_stack.py": {},
 }
 
 #: `study`: seeds and run length cut (its own --seeds, --duration: 0.2 s covers the

@@ -190,3 +190,33 @@ def test_the_host_closes_the_loop_through_qemu_beside_the_python_rig(tmp_path: P
     assert q["missed_share"] < 0.5, q
     assert abs(q["rise_s"] - ref["rise_time_s"]) <= 0.006, (q, ref)
     assert 0.8 < q["iae_um_s"] / (ref["iae_m_s"] * 1e6) < 4, (q, ref)  # 1.1-1.25 measured
+
+
+def test_the_same_firmware_with_the_posix_hal_serves_the_host_over_a_pty(
+        tmp_path: Path) -> None:
+    """fw_rig.c and the simulated rig built for the host with firmware/posix/ (a pty for
+    the UART, CLOCK_MONOTONIC for SysTick): the host's handshake, its checks of every frame
+    and the Status pages for 1 s of a dry run (never armed, so no stall of this machine
+    decides it): the boot epoch given on its command line, the firmware's version, no
+    refused frame either way."""
+    subprocess.run(["make", "-s", "-C", str(qemu.FIRMWARE_DIR), f"BUILD={tmp_path}",
+                    "PERIOD_US=1000", "posix"], check=True)
+    exe = qemu.build_dir(1000, 5, tmp_path) / "fw_posix"
+    rig = subprocess.Popen([str(exe), "1000", "250", "777", "0"], stdout=subprocess.PIPE,
+                           text=True)
+    try:
+        assert rig.stdout is not None
+        port = rig.stdout.readline().strip()
+        host = subprocess.run([sys.executable, "-m", "maglev_hil", "--transport", "serial",
+                               "--port", port, "--watchdog-ms", "250", "--safety",
+                               "shared-machine", "--dry-run", "--duration", "1", "--json"],
+                              capture_output=True, text=True, timeout=60, cwd=ROOT)
+    finally:
+        rig.terminate()
+        assert rig.wait(10) == 0  # SIGTERM: a clean end
+    assert host.returncode == 0, host.stderr
+    out = json.loads(host.stdout)
+    status = out["rig"]["status"]
+    assert status["boot_epoch"] == 777 and (status["fw_major"], status["fw_minor"]) == (0, 1)
+    assert status["state"] == 0 and status["bad_crc"] == status["bad_length"] == 0
+    assert out["link"]["bad_frames"] == {} and out["link"]["frames_in"] > 500
