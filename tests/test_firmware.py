@@ -165,7 +165,8 @@ def _free_run_reference(tmp_path: Path, rate_hz: float, duration_s: float) -> di
                           "--free-run", "--rate-hz", f"{rate_hz:g}", "--duration",
                           f"{duration_s:g}", "--safety", str(safety), "--json"],
                          capture_output=True, text=True, check=True, cwd=ROOT)
-    return json.loads(out.stdout)["metrics"]  # type: ignore[no-any-return]
+    metrics: dict = json.loads(out.stdout)["metrics"]
+    return metrics
 
 
 def test_the_host_closes_the_loop_through_qemu_beside_the_python_rig(tmp_path: Path) -> None:
@@ -220,3 +221,17 @@ def test_the_same_firmware_with_the_posix_hal_serves_the_host_over_a_pty(
     assert status["boot_epoch"] == 777 and (status["fw_major"], status["fw_minor"]) == (0, 1)
     assert status["state"] == 0 and status["bad_crc"] == status["bad_length"] == 0
     assert out["link"]["bad_frames"] == {} and out["link"]["frames_in"] > 500
+
+
+@pytest.mark.parametrize(("extra", "says"), [
+    (["--json"], "--json is not offered by --qemu"),
+    (["--inject", "stuck@5"], "--inject is not offered by --qemu"),
+    (["--rate-hz", "3"], "a whole number of microseconds"),
+    (["--firmware", "c"], "--firmware c is not offered by --qemu"),
+])
+def test_rig_qemu_refuses_what_it_cannot_do_in_one_line(extra: list[str], says: str) -> None:
+    proc = subprocess.run([sys.executable, "-m", "maglev_hil", "rig", "--qemu", *extra],
+                          capture_output=True, text=True, timeout=60, cwd=ROOT)
+    lines = [ln for ln in proc.stderr.splitlines() if ln.startswith("maglev-hil: error")]
+    assert proc.returncode == 2 and len(lines) == 1 and says in lines[0], proc.stderr
+    assert "Traceback" not in proc.stderr and proc.stdout == ""

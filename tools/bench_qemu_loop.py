@@ -32,6 +32,8 @@ import time
 from pathlib import Path
 from typing import Any
 
+from tool_args import OneLineParser, positive
+
 ROOT = Path(__file__).resolve().parents[1]
 RIGS = {"qemu": ["--qemu"], "python": ["--pty"]}
 
@@ -137,32 +139,44 @@ def byte_time_us(port: str, fill: int = 600, rounds: int = 7) -> dict[str, Any]:
             "max_rate_hz": round(1e6 / (12 * med))}
 
 
+def _rates(text: str) -> list[float]:
+    try:
+        rates = [float(r) for r in text.split(",")]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a list of rates: {text!r}") from None
+    if not all(1.0 <= r <= 10_000.0 for r in rates):
+        raise argparse.ArgumentTypeError(f"rates must be in [1, 10000] Hz: {text!r}")
+    return rates
+
+
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--rates", default="1000,500", help="comma-separated rates [Hz]")
-    ap.add_argument("--rounds", type=int, default=2)
-    ap.add_argument("--duration", type=float, default=10.0)
+    ap = OneLineParser(description=__doc__,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--rates", type=_rates, default="1000,500",
+                    help="comma-separated rates [Hz] (default: 1000,500)")
+    ap.add_argument("--rounds", type=int, choices=range(1, 101), metavar="N", default=2)
+    ap.add_argument("--duration", type=positive, metavar="S", default=10.0)
     ap.add_argument("--controller", default=None)
     ap.add_argument("--json", action="store_true", help="one JSON list on stdout")
     ap.add_argument("--byte-time", action="store_true",
                     help="measure the firmware's receive path through QEMU's UART instead")
     args = ap.parse_args(argv)
     if args.byte_time:
-        rig = subprocess.Popen([sys.executable, "-m", "maglev_hil", "rig", "--qemu"],
-                               stdout=subprocess.PIPE, text=True, cwd=ROOT)
+        proc = subprocess.Popen([sys.executable, "-m", "maglev_hil", "rig", "--qemu"],
+                                stdout=subprocess.PIPE, text=True, cwd=ROOT)
         try:
-            assert rig.stdout is not None
-            print(json.dumps(byte_time_us(rig.stdout.readline().strip())))
+            assert proc.stdout is not None
+            print(json.dumps(byte_time_us(proc.stdout.readline().strip())))
         finally:
-            rig.send_signal(signal.SIGTERM)
-            rig.wait(15)
+            proc.send_signal(signal.SIGTERM)
+            proc.wait(15)
         return 0
     rows = []
     with tempfile.TemporaryDirectory() as tmp:
         for rnd in range(args.rounds):
-            for rate in (float(r) for r in args.rates.split(",")):
-                for rig in RIGS:
-                    row = one_run(rig, rate, args.duration, rnd, Path(tmp), args.controller)
+            for rate in args.rates:
+                for name in RIGS:
+                    row = one_run(name, rate, args.duration, rnd, Path(tmp), args.controller)
                     rows.append(row)
                     if not args.json:
                         print(json.dumps(row), flush=True)

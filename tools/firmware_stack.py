@@ -21,6 +21,8 @@ import sys
 from functools import cache
 from pathlib import Path
 
+from tool_args import OneLineParser
+
 #: routines of newlib-nano and libgcc the graph names but has no figure for (not compiled
 #: here): their frames read from their disassembly (arm-none-eabi-objdump -d fw.elf; GCC
 #: 12.2, newlib 4.3): memset pushes 3 registers, memmove 4, memcpy none (16 allowed);
@@ -98,7 +100,8 @@ def report(obj_dir: Path) -> dict:
 
 
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap = OneLineParser(description=__doc__,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
     ap.add_argument("--objects", type=Path, default=None,
                     help="a firmware build's object directory (default: make the 1 kHz "
                          "build, firmware/build/p1000-w5-s1/fw)")

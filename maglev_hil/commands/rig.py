@@ -17,7 +17,11 @@ The fault drills' frame numbers (`--out-of-range`, `--silent`, `--kill-at`) coun
 rig's first accepted Arm, so "frame 3500" is 3.5 s into the armed run at 1 kHz however long
 the host took to start; `--inject` counts the rig model's frames, as the main job's does.
 
-Exit status: 0 the rig ran and stopped; 2 bad input; 4 the port could not be opened.
+`--qemu` runs the rig firmware of firmware/ on QEMU's emulated Cortex-M4 instead, with its
+simulated rig (`rig.qemu`, docs/firmware.md).
+
+Exit status: 0 the rig ran and stopped; 2 bad input (with --qemu also a missing toolchain);
+4 the port could not be opened (or the C rig or QEMU failed).
 """
 
 from __future__ import annotations
@@ -56,8 +60,9 @@ from maglev_hil.transport.virtual import watchdog_ms_for
 
 DESCRIPTION = ("Run an emulated rig for a host to drive. The rig model behind a serial "
                "port, a pty, an emulated slcan adapter or a CAN bus, on its own 1 kHz clock "
-               "(docs/rig.md).")
-#: 4: the port could not be opened (or the C rig failed).
+               "(docs/rig.md); or the rig firmware on QEMU's emulated Cortex-M4 (--qemu, "
+               "docs/firmware.md).")
+#: 4: the port could not be opened (or the C rig or QEMU failed).
 EXIT_STATUSES = (exitcodes.OK, exitcodes.BAD_INPUT, exitcodes.TRANSPORT_ERROR)
 
 _probability = finite_float(lambda v: 0.0 <= v <= 1.0, "must be a probability in [0, 1]")
