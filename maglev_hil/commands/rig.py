@@ -17,7 +17,11 @@ The fault drills' frame numbers (`--out-of-range`, `--silent`, `--kill-at`) coun
 rig's first accepted Arm, so "frame 3500" is 3.5 s into the armed run at 1 kHz however long
 the host took to start; `--inject` counts the rig model's frames, as the main job's does.
 
-Exit status: 0 the rig ran and stopped; 2 bad input; 4 the port could not be opened.
+`--qemu` runs the rig firmware of firmware/ on QEMU's emulated Cortex-M4 instead, with its
+simulated rig (`rig.qemu`, docs/firmware.md).
+
+Exit status: 0 the rig ran and stopped; 2 bad input (with --qemu also a missing toolchain);
+4 the port could not be opened (or the C rig or QEMU failed).
 """
 
 from __future__ import annotations
@@ -56,8 +60,9 @@ from maglev_hil.rig.rowring import RowRing
 
 DESCRIPTION = ("Run an emulated rig for a host to drive. The rig model behind a serial "
                "port, a pty, an emulated slcan adapter or a CAN bus, on its own 1 kHz clock "
-               "(docs/rig.md).")
-#: 4: the port could not be opened (or the C rig failed).
+               "(docs/rig.md); or the rig firmware on QEMU's emulated Cortex-M4 (--qemu, "
+               "docs/firmware.md).")
+#: 4: the port could not be opened (or the C rig or QEMU failed).
 EXIT_STATUSES = (exitcodes.OK, exitcodes.BAD_INPUT, exitcodes.TRANSPORT_ERROR)
 
 _probability = finite_float(lambda v: 0.0 <= v <= 1.0, "must be a probability in [0, 1]")
@@ -92,6 +97,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     g.add_argument("--slcan-pty", action="store_true",
                    help="CAN mapping behind slcan adapters emulated on new ptys (for the "
                         "host's python-can 'slcan' interface); prints each pty on stdout")
+    g.add_argument("--qemu", action="store_true",
+                   help="the rig firmware of firmware/ on QEMU's Cortex-M4 (mps2-an386) with "
+                        "its simulated rig (--plant's, in single precision), its UART on a "
+                        "new pty; prints the "
+                        "host's end on stdout (needs gcc-arm-none-eabi, "
+                        "libnewlib-arm-none-eabi, qemu-system-arm; docs/firmware.md)")
     g.add_argument("--interface", metavar="I", default=None,
                    help="CAN mapping on a python-can bus of this interface (python-can's "
                         "config loader completes the rest)")
@@ -190,6 +201,8 @@ def _links(args: argparse.Namespace) -> list[str]:
         chosen.append("--port")
     if args.slcan_pty:
         chosen.append("--slcan-pty")
+    if args.qemu:
+        chosen.append("--qemu")
     if args.interface is not None or args.channel is not None:
         chosen.append("--interface/--channel")
     return chosen
@@ -228,7 +241,8 @@ def _say(line: str) -> None:
 def main(args: argparse.Namespace) -> int:
     links = _links(args)
     if len(links) != 1:
-        return fail("rig: give exactly one link: --pty, --port, --slcan-pty or --interface "
+        return fail("rig: give exactly one link: --pty, --port, --slcan-pty, --qemu or "
+                    "--interface "
                     f"(got {', '.join(links) or 'none'})")
     if args.hosts != 1 and not args.slcan_pty:
         return fail("rig: --hosts applies to --slcan-pty only")
@@ -241,6 +255,8 @@ def main(args: argparse.Namespace) -> int:
         return fail(f"--inject: {exc}")
     period_s = 1.0 / args.rate_hz
     watchdog_ms = args.watchdog_ms if args.watchdog_ms is not None else watchdog_ms_for(period_s)
+    if args.qemu:
+        return _qemu(args, pc, period_s, watchdog_ms)
     if args.firmware == "c":
         return _c_rig(args, period_s, watchdog_ms)
     major, minor = args.protocol_version or (PROTOCOL_MAJOR, PROTOCOL_MINOR)
@@ -322,6 +338,36 @@ def _c_rig(args: argparse.Namespace, period_s: float, watchdog_ms: int) -> int:
         return run(args, period_s, watchdog_ms, _cpu(args) if args.rt else None)
     except CRigError as exc:
         return fail(f"rig: {exc}", exitcodes.TRANSPORT_ERROR)
+
+
+def _qemu(args: argparse.Namespace, pc: Any, period_s: float, watchdog_ms: int) -> int:
+    """The firmware on QEMU's Cortex-M4 (rig.qemu): its own rig, plant and clock."""
+    from maglev_hil.rig.qemu import QemuError, run
+
+    unsupported = [flag for flag, on in (
+        ("--firmware c", args.firmware != "python"),
+        ("--inject", bool(args.inject)),
+        ("--protocol-version", args.protocol_version is not None),
+        ("--out-of-range", args.out_of_range is not None), ("--log", args.log is not None),
+        ("--json", args.json),
+        ("--drop/--corrupt/--duplicate/--reorder/--delay/--silent/--kill-at",
+         _faults(args).any or args.kill_at is not None)) if on]
+    if unsupported:
+        return fail(f"rig: {unsupported[0]} is not offered by --qemu (the Python rig injects "
+                    "faults and writes the records)")
+    cpu = args.cpu
+    if args.rt and cpu is None:
+        import os
+
+        cpus = sorted(os.sched_getaffinity(0))
+        cpu = cpus[0] if len(cpus) > 1 else None
+    try:
+        return run(period_s, watchdog_ms, args.boot_epoch, args.seed, pc, args.noise_std,
+                   args.duration, args.rt_priority if args.rt else None, cpu, _say)
+    except QemuError as exc:
+        return fail(f"rig: {exc}", exc.status)
+    except OSError as exc:
+        return fail(f"rig: qemu-system-arm: {exc.strerror or exc}", exitcodes.TRANSPORT_ERROR)
 
 
 def _summary(args: argparse.Namespace, rig: Rig, endpoint: RigEndpoint, loop: RigLoop,
