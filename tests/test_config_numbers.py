@@ -216,7 +216,7 @@ def test_the_main_job_refuses_the_issues_plant_in_one_line_and_fast(tmp_path: Pa
 
 def test_a_controllers_period_drives_the_main_jobs_loop(tmp_path: Path):
     path = write(tmp_path, DEFAULT_CONTROLLER, "period_s", 2e-3)
-    safety = write(tmp_path, DEFAULT_SAFETY, "sensor.timeout_frames", 2)  # 4 ms < 5 ms
+    safety = write(tmp_path, DEFAULT_SAFETY, "sensor.timeout_s", 0.004)  # 4 ms < 5 ms
     r = _cli("--transport", "virtual", "--free-run", "--duration", "0.1", "--controller",
              path, "--safety", safety, "--json")
     assert r.returncode == exitcodes.OK, r.stderr

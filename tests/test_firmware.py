@@ -160,7 +160,7 @@ def _free_run_reference(tmp_path: Path, rate_hz: float, duration_s: float) -> di
     """The same controller and plant on the Python rig model in free run (the virtual
     transport, one period per cycle: no timing, so the same figures every time)."""
     safety = tmp_path / "free-run.yaml"
-    safety.write_text("sensor:\n  timeout_frames: 2\n")  # inside its 5 ms watchdog
+    safety.write_text("sensor:\n  timeout_s: 0.004\n")  # inside its 5 ms watchdog
     out = subprocess.run([sys.executable, "-m", "maglev_hil", "--transport", "virtual",
                           "--free-run", "--rate-hz", f"{rate_hz:g}", "--duration",
                           f"{duration_s:g}", "--safety", str(safety), "--json"],

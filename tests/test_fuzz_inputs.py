@@ -163,8 +163,10 @@ def test_any_stored_setting_is_a_setting_or_one_line(kind: str, key: str, value:
     if isinstance(out, str):
         assert "\n" not in out and out.startswith("its stored --")
     else:  # what the command line would have accepted
-        assert 0.0 < out["duration"] < float("inf") and out["seed"] >= 0
-        assert isinstance(out["seed"], int) and not isinstance(out["seed"], bool)
+        # a setting stored as None is not stored: the command line's default applies
+        assert 0.0 < out.get("duration", 1.0) < float("inf") and out.get("seed", 0) >= 0
+        seed = out.get("seed", 0)
+        assert isinstance(seed, int) and not isinstance(seed, bool)
         x0 = out.get("x0", (0.0, 0.0))
         assert len(x0) == 2 and all(abs(v) < float("inf") for v in x0)
         assert out.get("noise_std", 0.0) >= 0.0 and out.get("period_s", 1.0) > 0.0

@@ -19,6 +19,7 @@ import pytest
 from fake_rig import OTHER_TAG, FakeRig, Script
 
 from firmware_protocol import OVERVOLTAGE_NONE, RigState
+from maglev_hil.transport.plausibility import STEP_TOLERANCE
 
 LINKS = ("serial", "slcan")
 #: per link: the host's loop rate and the fake rig's frame period (slcan: 500 Hz, the rate
@@ -178,10 +179,9 @@ def test_rig_timestamps_fast_or_frozen_end_the_run(link, scale, safety):
     line = _one_line(proc, 4)
     assert "the rig's timestamps step" in line and "4 frames in a row" in line, line
     ratio = float(line.split("its clock runs ")[1].split("x")[0])
-    # frozen: no step at all. 8x: off the rule's 10 %; the ratio is 8 for a step of one
-    # frame, but the 14-bit timestamp (16.384 ms) aliases a longer one (5 frames = 40 ms
-    # read as 7.232 ms, 1.45x, when the loaded fake rig dropped 4 ticks)
-    assert ratio == 0.0 if scale == 0.0 else abs(ratio - 1.0) > 0.1, line
+    # consecutive frames only: frozen reads 0; 8x fast reads 8 at 1 kHz, but a step of 16 ms
+    # (8x at 500 Hz) is within the 14-bit timestamp's 16.384 ms wrap of -0.384 ms
+    assert ratio == 0.0 if scale == 0.0 else abs(ratio - 1.0) > STEP_TOLERANCE, line
     _left_safe(rig)
 
 

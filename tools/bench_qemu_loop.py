@@ -12,9 +12,10 @@ allows between frames) and a GetVersion sent at once, the time to its ControlRep
 byte; a CoilCommand is 12 bytes, so a rate holds only while 12 of these fit in a period
 with the host's own time beside them.
 
-The shared machine's settings (docs/rig.md): the rig's watchdog 250 ms, the host's sensor
-timeout 200 ms in cycles of the rate. At 250 Hz the tuned controllers are refused by the
-pre-arm check (they declare their uncertainty at 1 ms): pass --controller ft_ppi_experiment.
+The shared machine's settings (docs/rig.md): the rig's watchdog 250 ms, the host's safety
+config `shared-machine` (a sensor timeout of 200 ms at any rate). At 250 Hz the tuned
+controllers are refused by the pre-arm check (they declare their uncertainty at 1 ms): pass
+--controller ft_ppi_experiment.
 """
 
 from __future__ import annotations
@@ -38,13 +39,6 @@ ROOT = Path(__file__).resolve().parents[1]
 RIGS = {"qemu": ["--qemu"], "python": ["--pty"]}
 
 
-def safety_file(rate_hz: float, where: Path) -> Path:
-    """The shared machine's safety config in cycles of rate_hz: 200 ms without a frame."""
-    path = where / f"shared-{rate_hz:g}hz.yaml"
-    path.write_text(f"sensor:\n  max_frame_age_s: 0.1\n  timeout_frames: {round(0.2 * rate_hz)}\n")
-    return path
-
-
 def one_run(rig: str, rate_hz: float, duration_s: float, seed: int, where: Path,
             controller: str | None = None) -> dict[str, Any]:
     """One host run against one rig (its sensor noise seeded by `seed`): the host's JSON
@@ -60,7 +54,7 @@ def one_run(rig: str, rate_hz: float, duration_s: float, seed: int, where: Path,
             why = proc.stderr.read() if proc.stderr else ""
             raise RuntimeError(f"{rig} rig gave no port: {why}")
         host = [sys.executable, "-m", "maglev_hil", "--transport", "serial", "--port", port,
-                "--watchdog-ms", "250", "--safety", str(safety_file(rate_hz, where)),
+                "--watchdog-ms", "250", "--safety", "shared-machine",
                 "--rate-hz", f"{rate_hz:g}", "--duration", f"{duration_s:g}", "--json"]
         if controller:
             host += ["--controller", controller]

@@ -11,11 +11,13 @@ The rules and their bounds:
   the Status pages after SetWatchdog, and again after Arm): the median of the rig's
   timestamp step per step of its sequence counter within `PERIOD_TOLERANCE` (10 %) of the
   host's period. Rig time against rig seq, so the host's own jitter does not enter.
-* **Timestamp steps** (`FrameChecks.feed`): each frame's timestamp step is its sequence
-  step times the period, within `PERIOD_TOLERANCE` (the rig stamps each sample: a rig never
-  stalls, an emulated one pauses seq and clock together, and the host's unwrapping picks
-  the step nearest that value); `STEP_FRAMES` (4) frames in a row off it (a clock 8x fast
-  or frozen) is a fault at once, whatever the host's timing.
+* **Timestamp steps** (`FrameChecks.feed`): between two consecutive frames (seq + 1) the
+  timestamp steps one period within `STEP_TOLERANCE` (50 %); `STEP_FRAMES` (4) such steps
+  in a row off it (a clock 8x fast or frozen) is a fault at once, whatever the host's
+  timing. Wide, because a rig stamps each sample when its tick runs, and a tick may run
+  late (a busy firmware main loop, an emulated rig's process after a stall: 0.835 ms steps
+  were measured); only consecutive frames, because the 14-bit timestamp wraps every
+  16.384 ms and so aliases a longer step (5 frames at 8x, 40 ms, read as 7.232 ms).
 * **Clock rate**: over every window of at least `WINDOW_S` (1 s) of host
   receive time, the rig's clock advances between 1/`MAX_RATE` and `MAX_RATE` (2x) times the
   host's. Host or rig stalls move the two apart by the stall's length, so stalls adding up to
@@ -41,7 +43,9 @@ PERIOD_TOLERANCE = 0.10
 #: Host receive time per clock-rate window [s], and the ratio either way it may reach.
 WINDOW_S = 1.0
 MAX_RATE = 2.0
-#: Frames in a row whose timestamp step is not their seq step's period: a fault.
+#: A consecutive frame's timestamp step may differ from one period by this fraction, and
+#: this many such frames in a row are a fault.
+STEP_TOLERANCE = 0.5
 STEP_FRAMES = 4
 #: Sensor noise sigmas per reading in the position-step band.
 NOISE_SIGMAS = 6.0
@@ -108,16 +112,15 @@ class FrameChecks:
     def feed(self, seq: int, t_us: int, x1_m: float, valid: bool, rx_ns: int) -> str | None:
         """One frame (unwrapped seq and rig time, upper reading, its valid bit, host
         receive time); why it is implausible (one line), or None."""
-        if self._seq >= 0 and seq > self._seq:
-            want = (seq - self._seq) * self._period_us
+        if self._seq >= 0 and seq == self._seq + 1:
+            want = self._period_us
             dt = t_us - self._t
-            if abs(dt - want) > PERIOD_TOLERANCE * want:
+            if abs(dt - want) > STEP_TOLERANCE * want:
                 self._off += 1
                 if self._off >= STEP_FRAMES:
-                    return (f"the rig's timestamps step {dt / 1e3:.3f} ms for "
-                            f"{(seq - self._seq)} frame(s) of {self._period_us / 1e3:g} ms, "
-                            f"{self._off} frames in a row (its clock runs "
-                            f"{dt / want:.3g}x its frame rate)")
+                    return (f"the rig's timestamps step {dt / 1e3:.3f} ms from one frame to "
+                            f"the next, {want / 1e3:g} ms apart, {self._off} frames in a row "
+                            f"(its clock runs {dt / want:.3g}x its frame rate)")
             else:
                 self._off = 0
         self._seq, self._t = seq, t_us
