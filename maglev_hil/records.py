@@ -18,6 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
+from maglev_hil.files import staged
+
 
 @dataclass(frozen=True)
 class Field:
@@ -79,22 +81,27 @@ def build(n: int, **columns: np.ndarray | float | int) -> np.ndarray:
 def save(rows: np.ndarray, path: str | Path,
          extra: Mapping[str, np.ndarray | float | int | str] | None = None) -> Path:
     """Write rows to .npz (fields plus `extra` arrays) or .csv (fields only); ValueError for
-    another suffix. The .npz is written to a temporary name and renamed: never half a file."""
+    another suffix. Staged (`files.staged`): never half a file, an existing one kept until
+    the new one is whole."""
     p = Path(path)
     suffix = p.suffix.lower()
     if suffix == ".npz":
-        tmp = p.with_name(p.name + ".part")
-        with open(tmp, "wb") as fh:
-            # numpy's stub: mypy matches a **dict against savez's allow_pickle: bool too
-            np.savez(fh, **{n: rows[n] for n in NAMES}, **dict(extra or {}))  # type: ignore[arg-type]
-        tmp.replace(p)
+        with staged(p, "wb") as fh:
+            write_npz(fh, rows, extra)
     elif suffix == ".csv":
-        with open(p, "w", newline="", encoding="utf-8") as fh:
+        with staged(p, "w", newline="", encoding="utf-8") as fh:
             write_csv_header(fh)
             write_csv_rows(fh, rows)
     else:
         raise ValueError(f"{p}: unknown format {p.suffix!r} (use .npz or .csv)")
     return p
+
+
+def write_npz(fh, rows: np.ndarray,  # noqa: ANN001 - a binary file
+              extra: Mapping[str, np.ndarray | float | int | str] | None = None) -> None:
+    """The .npz of `save` into an open binary file."""
+    # numpy's stub: mypy matches a **dict against savez's allow_pickle: bool too
+    np.savez(fh, **{n: rows[n] for n in NAMES}, **dict(extra or {}))  # type: ignore[arg-type]
 
 
 def write_csv_header(fh) -> None:  # noqa: ANN001 - a text file

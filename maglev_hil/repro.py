@@ -21,6 +21,7 @@ import numpy as np
 
 from maglev_hil import exitcodes
 from maglev_hil.config import CONFIG_DIR, DEFAULT_PLANT, load_controller, load_plant
+from maglev_hil.files import check_writable, save_figure, write_text
 from maglev_hil.metrics import aggregate, compute_metrics
 from maglev_hil.paper import PAPER_TABLE_II, PAPER_TABLE_III
 from maglev_hil.plant import hold_input
@@ -66,7 +67,7 @@ def _fig(plt, path: Path, title: str, panels: list[tuple], xlabel: str = "t [s]"
     if "xlabel" not in panels[-1][3]:
         axes[-1, 0].set_xlabel(xlabel)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    save_figure(fig, path, dpi=110)
     plt.close(fig)
 
 
@@ -119,9 +120,7 @@ def _reproduce(out_dir: str | Path, runs: int) -> int:
     out = Path(out_dir)
     try:  # fail now, not after the runs: make the directory and prove it takes a file
         out.mkdir(parents=True, exist_ok=True)
-        probe = out / ".maglev-hil-write-test"
-        probe.write_bytes(b"")
-        probe.unlink()
+        check_writable(out / "results.md")
     except OSError as exc:
         print(f"maglev-hil: error: --out {out}: {exc.strerror}", file=sys.stderr)
         return exitcodes.BAD_INPUT
@@ -246,8 +245,8 @@ def _reproduce(out_dir: str | Path, runs: int) -> int:
 def write_tables(out: Path, results: dict[str, Any]) -> None:
     """Write results.json and results.md into `out`: functions of `results` alone (no clock,
     no path), so the same runs give the same bytes."""
-    (out / "results.json").write_text(json.dumps(results, indent=2, allow_nan=False) + "\n")
-    (out / "results.md").write_text(render_markdown(results))
+    write_text(out / "results.json", json.dumps(results, indent=2, allow_nan=False) + "\n")
+    write_text(out / "results.md", render_markdown(results))
 
 
 def render_markdown(r: dict[str, Any]) -> str:

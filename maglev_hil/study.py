@@ -49,6 +49,7 @@ from maglev_hil.config import (
     read_yaml,
     resolve_config,
 )
+from maglev_hil.files import save_figure, write_text
 
 #: The issue's must-show family: relative half-widths of the uniform box (coil lag: [0, max]).
 MUST_SHOW_BOX = {"m_rel": 0.10, "a_rel": 0.20, "mu_rel": 0.30, "gap_rel": 0.05,
@@ -542,7 +543,7 @@ def plots(summary: Mapping[str, Any], study: Study, out: Path) -> list[Path]:
         fig.tight_layout()
         safe = "".join(c if c.isalnum() else "_" for c in title).strip("_")
         p = out / f"{safe}.png"
-        fig.savefig(p, dpi=90)
+        save_figure(fig, p, dpi=90)
         plt.close(fig)
         written.append(p)
     return written
@@ -551,10 +552,9 @@ def plots(summary: Mapping[str, Any], study: Study, out: Path) -> list[Path]:
 def write(summary: Mapping[str, Any], study: Study, out: Path,
           with_plots: bool = True) -> list[Path]:
     out.mkdir(parents=True, exist_ok=True)
-    md = out / "study.md"
-    md.write_text(markdown(summary))
-    js = out / "study.json"
-    js.write_text(json.dumps(summary, indent=1, allow_nan=True, default=str))
+    md = write_text(out / "study.md", markdown(summary))
+    js = write_text(out / "study.json", json.dumps(summary, indent=1, allow_nan=True,
+                                                   default=str))
     files = [md, js]
     if with_plots:
         files += plots(summary, study, out)

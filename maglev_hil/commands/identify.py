@@ -12,6 +12,7 @@ from maglev_hil.commands import run as run_command
 from maglev_hil.commands._common import PROG, fail, positive_float
 from maglev_hil.config import CONFIG_DIR, load_plant
 from maglev_hil.deps import require
+from maglev_hil.files import check_writable, write_text
 
 DESCRIPTION = ("Identify a rig from a recording of a closed-loop run. Fits model (10) with a "
                "first-order coil lag, a constant force and 0 or 1 sample of sensor delay to "
@@ -74,7 +75,7 @@ def main(args: argparse.Namespace) -> int:
         try:
             args.out.parent.mkdir(parents=True, exist_ok=True)
             for path in (args.out, *companions(args.out)):
-                path.open("a").close()
+                check_writable(path)  # fail now; each is written whole after the fit
         except OSError as exc:
             return fail(f"--out {args.out}: {exc.strerror}")
     if (args.recording is None) == (args.transport is None):
@@ -163,9 +164,10 @@ def _write(out: Path, result, pc) -> list[Path]:  # noqa: ANN001
     from maglev_hil import identify
 
     rig, unc = companions(out)
-    out.write_text(identify.render_plant(result, pc, companions=f" ({rig.name}, {unc.name})"))
-    rig.write_text(identify.render_plant(result, pc, rig=True))
-    unc.write_text(identify.render_uncertainty(result))
+    texts = [identify.render_plant(result, pc, companions=f" ({rig.name}, {unc.name})"),
+             identify.render_plant(result, pc, rig=True), identify.render_uncertainty(result)]
+    for path, text in zip((out, rig, unc), texts, strict=True):
+        write_text(path, text)
     return [out, rig, unc]
 
 

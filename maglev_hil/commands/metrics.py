@@ -12,6 +12,7 @@ from typing import Any
 
 from maglev_hil import exitcodes, records
 from maglev_hil.commands._common import fail
+from maglev_hil.files import staged
 from maglev_hil.metrics import aggregate
 
 DESCRIPTION = ("Score recordings: the paper's metrics and the loop's timing. Reads "
@@ -80,7 +81,7 @@ def main(args: argparse.Namespace) -> int:
 def write_csv(path: Path, scores: list[dict[str, Any]]) -> None:
     """One CSV: a 'file' column, then the record fields (integers as integers, floats with
     17 significant digits, NaN as 'nan')."""
-    with open(path, "w", newline="", encoding="utf-8") as fh:
+    with staged(path, "w", newline="", encoding="utf-8") as fh:
         w = csv.writer(fh, lineterminator="\n")
         w.writerow(("file", *records.NAMES))
         for s in scores:

@@ -20,6 +20,7 @@ from maglev_hil.commands._common import (
     positive_float,
 )
 from maglev_hil.config import DEFAULT_CONTROLLER, DEFAULT_PLANT, load_controller, load_plant
+from maglev_hil.files import check_writable
 from maglev_hil.logging.offline import write_offline
 from maglev_hil.plant import DEFAULT_SUBSTEPS
 from maglev_hil.telemetry import (
@@ -190,7 +191,7 @@ def _main(args: argparse.Namespace) -> int:
         return fail(f"--period-s {step:g} is longer than --duration {args.duration:g}")
     if args.out is not None:
         try:
-            args.out.open("wb").close()  # fail now, not after the run
+            check_writable(args.out)  # fail now, not after the run; written whole after it
         except OSError as exc:
             return fail(f"--out {args.out}: {exc.strerror}")
     try:

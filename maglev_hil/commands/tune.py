@@ -19,6 +19,7 @@ from maglev_hil.commands._common import (
 )
 from maglev_hil.config import DEFAULT_PLANT
 from maglev_hil.deps import require
+from maglev_hil.files import check_writable, write_text
 
 DESCRIPTION = ("Tune a controller for rigs that differ from the model. Searches the gains "
                "k1, k2, k3 and the Kalman filter's accel_std and bias_std "
@@ -78,7 +79,7 @@ def main(args: argparse.Namespace) -> int:
         return fail(f"--out {args.out}: expected a .yaml file")
     try:
         args.out.parent.mkdir(parents=True, exist_ok=True)
-        args.out.open("a").close()
+        check_writable(args.out)  # fail now; written whole after the search
     except OSError as exc:
         return fail(f"--out {args.out}: {exc.strerror}")
     pc = load_plant(args.plant)
@@ -93,7 +94,7 @@ def main(args: argparse.Namespace) -> int:
     wall = time.perf_counter() - t0
     name = args.name or args.out.stem
     command = "maglev-hil tune " + " ".join(shlex.quote(a) for a in sys.argv[2:])
-    args.out.write_text(render(name, args.controller_type, best, args, fam, command, wall))
+    write_text(args.out, render(name, args.controller_type, best, args, fam, command, wall))
     m = best["metrics"]
     print(f"{name}: cost {best['cost']:.4f} after {best['evaluations']} evaluations in "
           f"{wall:.0f} s; stable {m['stable']}/{m['runs']}; wrote {args.out}", file=sys.stderr)

@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from maglev_hil.logging.process import close_sinks, sink_reports, start_sinks
+from maglev_hil.logging.process import abandon_sinks, close_sinks, sink_reports, start_sinks
 from maglev_hil.logging.sinks import Sink
 
 #: Rows per block handed to the sinks (what the drain loop hands over in 0.5 s at 1 kHz).
@@ -50,7 +50,8 @@ def write_offline(sinks: Sequence[Sink], rows: np.ndarray, extra: dict | None = 
     parent.close()
     if reply is None:
         _end(proc)
-        return OfflineResult(f"the logging process did not finish (exit status {proc.exitcode})")
+        return OfflineResult(f"the logging process did not finish (exit status {proc.exitcode})",
+                             abandon_sinks(sinks))
     if not linger:
         proc.join(5.0)
         _end(proc)

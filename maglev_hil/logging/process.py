@@ -68,9 +68,17 @@ class LogResult:
     close_s: float = 0.0  # how long close() took: draining, closing the sinks, the reply
 
     @property
+    def file_rows(self) -> int | None:
+        """Rows the --log file in place holds (None: no --log file)."""
+        files = [r["rows_written"] for r in self.reports if r.get("kind") == "file"]
+        return min(files) if files else None
+
+    @property
     def lost(self) -> int:
-        """Rows of the run missing from the record."""
-        return self.pushed + self.dropped - self.taken
+        """Rows of the run missing from the record: from the --log file if there is one (a
+        file not written holds none), else from the record the summary is made of."""
+        kept = self.taken if self.file_rows is None else min(self.taken, self.file_rows)
+        return self.pushed + self.dropped - kept
 
 
 class Recorder:
@@ -85,8 +93,9 @@ class Recorder:
         self.push = self.ring.push  # the loop's side: push(*row) -> bool
         ctx = mp.get_context("fork")  # no import, no pickling: the child starts in ~ms
         self._conn, child_conn = ctx.Pipe()
+        self._sinks = list(sinks)  # this process's copies: `abandoned()` if the child dies
         self._proc = ctx.Process(target=_child_main, name="maglev-log", daemon=True,
-                                 args=(self.ring, list(sinks), child_conn, drain_interval_s,
+                                 args=(self.ring, self._sinks, child_conn, drain_interval_s,
                                        progress, os.getpid(), cpus, self._conn))
         self._proc.start()
         # a Recorder never closed (a crash in the caller) must not keep the interpreter
@@ -133,7 +142,8 @@ class Recorder:
             why = why or ("the logging process died"
                           + (f" (signal {-code})" if code is not None and code < 0
                              else f" (exit status {code})"))
-            result = LogResult(None, ring.head, taken, ring.dropped, why)
+            result = LogResult(None, ring.head, taken, ring.dropped, why,
+                               reports=abandon_sinks(self._sinks))
         else:
             result = LogResult(reply["rows"], ring.head, reply["taken"], ring.dropped,
                                reply["error"], reply["progress_shown"], reply["reports"])
@@ -199,6 +209,7 @@ def _child_main(ring: SharedRing, sinks: list[Sink], conn, interval_s: float,  #
     if line is not None:
         line.end()
     error = close_sinks(live, extra, error)
+    abandon_sinks([s for s in sinks if s not in live])  # a failed file: its temporary goes
     if not orphaned():
         _reply(conn, {"rows": memory.array(), "taken": taken, "error": error,
                       "progress_shown": bool(line is not None and line.shown),
@@ -266,6 +277,18 @@ def sink_reports(sinks: Sequence[Sink]) -> list[dict]:
         if report is not None:
             with contextlib.suppress(Exception):
                 out.append(report())
+    return out
+
+
+def abandon_sinks(sinks: Sequence[Sink]) -> list[dict]:
+    """In the parent of a logging process that died: each sink's `abandoned()` report
+    (files: the temporary removed, or what is in place counted)."""
+    out = []
+    for sink in sinks:
+        abandoned = getattr(sink, "abandoned", None)
+        if abandoned is not None:
+            with contextlib.suppress(Exception):
+                out.append(abandoned())
     return out
 
 

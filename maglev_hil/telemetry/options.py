@@ -8,8 +8,11 @@ sinks they make. Light: nothing here imports Rerun.
 9876) and streams to it; ``connect[=URL]`` streams to a viewer or server at URL (default
 rerun+http://127.0.0.1:9876/proxy; a bare PORT or HOST:PORT is accepted); ``serve[=ADDR]``
 runs a gRPC server in the logging process that viewers connect to, bound to 127.0.0.1:9876
-unless ADDR (PORT, HOST:PORT or [V6]:PORT) says otherwise. `--record FILE.rrd` writes the
-recording to a file. Several at once, each its own stream: a slow one never holds up another.
+unless ADDR (PORT, HOST:PORT or [V6]:PORT) says otherwise (an address beyond loopback: one
+warning line). `spawn` reuses a viewer on its port only if maglev-hil started it (anything
+else listening there is refused, exit 2). `--record FILE.rrd` writes the recording to a
+private temporary, renamed onto FILE.rrd only when complete. Several at once, each its own
+stream: a slow one never holds up another.
 """
 
 from __future__ import annotations
@@ -194,22 +197,54 @@ def telemetry_sinks(args: argparse.Namespace, meta: dict[str, Any],
     outs = outputs(args)
     if not outs:
         return []
+    from maglev_hil.files import Staged
     from maglev_hil.telemetry.sink import RerunSink
 
     rid = str(uuid.uuid4())
     sinks = []
     for o in outs:
+        staged = None
         if o.kind == "record":
             try:
-                with open(o.target, "wb"):
-                    pass
+                staged = Staged(o.target)
             except OSError as exc:
                 raise TelemetryOptionError(
                     f"--record: {o.target}: {exc.strerror or exc}") from None
         elif o.kind == "serve":
             _try_bind(o)
-        sinks.append(RerunSink(o, meta, rid, linger=linger))
+            _warn_if_exposed(o)
+        elif o.kind == "spawn":
+            _check_spawn_port(o)
+        sinks.append(RerunSink(o, meta, rid, linger=linger, staged=staged))
     return sinks
+
+
+def exposed(host: str) -> bool:
+    """Whether a server bound to `host` is reachable from beyond this machine."""
+    try:
+        return not ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return True
+
+
+def _warn_if_exposed(o: Output) -> None:
+    import sys
+
+    if exposed(o.host):
+        print(f"maglev-hil: warning: {o.label}: listening on {o.target}, beyond loopback: "
+              "anyone who can reach it can read the telemetry, unauthenticated",
+              file=sys.stderr, flush=True)
+
+
+def _check_spawn_port(o: Output) -> None:
+    """`spawn=PORT` streams only to a viewer maglev-hil started: a port that something else
+    listens on is refused now (exit 2), not streamed to."""
+    from maglev_hil.telemetry.viewer import listener_is_our_viewer, port_open
+
+    if port_open(o.host, o.port) and not listener_is_our_viewer(o.port):
+        raise TelemetryOptionError(
+            f"{o.label}: something other than a Rerun viewer started by maglev-hil listens "
+            f"on {o.target}; stop it or give spawn another port")
 
 
 def _try_bind(o: Output) -> None:

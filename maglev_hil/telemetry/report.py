@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 
+from maglev_hil.files import save_figure
 from maglev_hil.records import FLAG_FINAL, FLAG_FRAME
 
 #: Where the converged part starts when no recording settled: the paper's residual window.
@@ -59,7 +60,7 @@ def figures(plt: Any, scores: list[dict[str, Any]], out: Path) -> list[Path]:
 
 def _finish(plt: Any, fig: Any, path: Path) -> Path:
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    save_figure(fig, path, dpi=110)
     plt.close(fig)
     return path
 
@@ -192,8 +193,25 @@ COLUMNS = (("settling_time_s", "settling [s]"), ("overshoot_m", "overshoot [m]")
            ("energy_j", "energy (16) [J]"), ("iae_m_s", "IAE [m s]"))
 
 
+#: Every file a report may write; report.md's last line lists those it did (`MANIFEST`), so a
+#: later report into the same directory replaces or removes only those.
+FILES = ("report.md", "position.png", "input.png", "position_zoom.png", "timing.png")
+MANIFEST = "<!-- maglev-hil report files: "
+
+
+def manifest(text: str) -> set[str] | None:
+    """The files a report.md says its report wrote (of `FILES` only), or None: not one of
+    ours. A report.md of ours from before the manifest: its heading, and every name."""
+    lines = text.splitlines()
+    for ln in reversed(lines[-3:]):
+        if ln.startswith(MANIFEST) and ln.endswith("-->"):
+            return set(ln[len(MANIFEST):-3].split()) & set(FILES)
+    return set(FILES) if lines[:1] == ["# maglev-hil report"] else None
+
+
 def markdown(scores: list[dict[str, Any]], agg: dict[str, Any], pngs: list[Path]) -> str:
-    """report.md: the recordings, their metrics (and mean ± std), timing, figures, origin."""
+    """report.md: the recordings, their metrics (and mean ± std), timing, figures, origin;
+    last, the manifest of the files written."""
     out = ["# maglev-hil report", "",
            f"{len(scores)} recording(s). Metrics as `maglev-hil metrics` computes them (the "
            "run's own summary code); residuals over 8-10 s of the measured position.", "",
@@ -231,4 +249,5 @@ def markdown(scores: list[dict[str, Any]], agg: dict[str, Any], pngs: list[Path]
         files = ", ".join(f"{k}: `{v.get('file')}`" for k, v in (meta.get("configs") or {}).items())
         out += [f"- **{_label(s)}** (`{s['file']}`): maglev-hil {meta.get('version', '?')} "
                 f"`{' '.join(meta.get('command') or [])}`; {run}; configs embedded ({files})"]
+    out += ["", MANIFEST + " ".join(["report.md", *(p.name for p in pngs)]) + " -->"]
     return "\n".join(out) + "\n"

@@ -15,8 +15,10 @@ warning line, its undelivered and later blocks dropped and counted. At close a l
 gets `LIVE_CLOSE_S` to deliver the rest (`CLOSE_BUDGET_S`: 0.5 s if it is still connecting);
 whatever is not delivered by then is dropped and counted, and an output still stuck in the
 SDK is abandoned (the logging process exits with `os._exit`: no Rust shutdown waits). A
-`--record` file must be complete: anything short of every block is a sink error (the run's
-record is incomplete, exit 5).
+`--record` file must be complete: it is written to a private temporary (`files.Staged`,
+made before the run) and renamed onto FILE.rrd only with every block in it; anything short
+of that is a sink error (the run's record is incomplete, exit 5), the temporary removed and
+every block counted dropped (an earlier FILE.rrd is left as it was).
 """
 
 from __future__ import annotations
@@ -65,8 +67,11 @@ class RerunSink:
     """One Rerun output (see the module docstring for the contract)."""
 
     def __init__(self, output: Output, meta: dict[str, Any],
-                 recording_id: str | None = None, linger: bool = False) -> None:
+                 recording_id: str | None = None, linger: bool = False,
+                 staged: Any = None) -> None:
+        """`staged`: a `files.Staged` for a --record output (made by `telemetry_sinks`)."""
         self.output = output
+        self.staged = staged
         self.linger = linger  # serve: keep the server up after close (offline writes)
         self.meta = meta
         self.recording_id = recording_id or str(uuid.uuid4())
@@ -149,10 +154,36 @@ class RerunSink:
             _KEPT.append(self)
             self._give_up("unreachable" if self.output.live else "incomplete",
                           f"still {self._phase} when the run ended", warn_now=False)
-        self._final_warning()
+        if self.path is not None and not (self.dropped_blocks or self.status != "ok"):
+            try:
+                self._commit()
+            except OSError as exc:
+                self._give_up("incomplete", exc.strerror or str(exc), warn_now=False)
         if self.path is not None and (self.dropped_blocks or self.status != "ok"):
+            self._discard()
+            self._final_warning()
             raise RuntimeError(f"{self.dropped_blocks} of {self.blocks} blocks not written "
-                               f"({self.reason or self.status})")
+                               f"({self.reason or self.status}); the file was not written")
+        self._final_warning()
+
+    def _commit(self) -> None:
+        if self.staged is not None:
+            self.staged.commit()
+
+    def _discard(self) -> None:
+        """An incomplete recording is not put in place: every block counted dropped."""
+        if self.staged is not None:
+            self.staged.discard()
+        with self._lock:
+            self.dropped_blocks, self.dropped_rows = self.blocks, self.rows
+
+    def abandoned(self) -> dict[str, Any]:
+        """In the control process after the logging process died: the temporary of a
+        recording removed (unless it was put in place already); this output's report."""
+        if self.staged is not None and not self.staged.committed():
+            self.staged.discard()
+            self.status, self.reason = "incomplete", "the logging process died"
+        return self.report()
 
     def report(self) -> dict[str, Any]:
         """This output's line of the summary's "telemetry" object."""
@@ -236,7 +267,8 @@ class RerunSink:
         def phase(name: str) -> None:  # connecting means waiting on the network: spawn, connect
             self._phase = kind_phase.get(o.kind, name) if name == "connecting" else name
 
-        stream = Stream(o, self.meta, self.recording_id, phase)
+        stream = Stream(o, self.meta, self.recording_id, phase,
+                        None if self.staged is None else self.staged.temp)
         _KEPT.append(stream)  # dropped only by os._exit (a Rust drop may wait)
         if o.kind == "serve":  # its address was tried before the run (options._try_bind)
             print(f"maglev-hil: telemetry: serving on {o.target}: rerun --connect {o.url}",

@@ -47,9 +47,10 @@ class Stream:
     an unreachable viewer: call it on a telemetry thread)."""
 
     def __init__(self, output: Output, meta: dict[str, Any], recording_id: str,
-                 phase: Any = None) -> None:
+                 phase: Any = None, file_path: Any = None) -> None:
         """`phase(name)` (optional) is told "connecting" just before the sink is attached
-        (which waits for an unreachable viewer) and "sending" once it is."""
+        (which waits for an unreachable viewer) and "sending" once it is. `file_path`: where
+        a record output really writes (its staged temporary)."""
         rr = self.rr = import_rerun()
         from maglev_hil.telemetry.blueprint import default_blueprint
 
@@ -59,8 +60,8 @@ class Stream:
                                       _fault_names())
         self.last: tuple[int, float] = (0, 0.0)
         rec = self.rec = rr.RecordingStream(APPLICATION_ID, recording_id=recording_id)
-        if output.kind == "record":
-            sink: Any = rr.FileSink(output.target)
+        if output.kind == "record":  # into the staged temporary, if one was made
+            sink: Any = rr.FileSink(str(file_path or output.target))
         elif output.kind == "serve":
             sink = rr.GrpcServerSink(bind_ip=output.host, port=output.port,
                                      server_memory_limit=SERVER_MEMORY_LIMIT)
