@@ -11,8 +11,9 @@ sweep is one task per controller (its values x seeds are the columns); a sensor,
 estimator or discretization sweep is one task per value and controller; the family is one
 task per controller and gap sign. Every task carries its own seeds, so the numbers do not
 depend on which worker runs it or how many there are. Tasks go to Dask: an in-process
-cluster by default, a local cluster of worker processes (`--workers N`, bound to 127.0.0.1
-only, no dashboard), or any scheduler (`--scheduler ADDRESS`). A progress bar on stderr.
+cluster by default, a local cluster of worker processes (`--workers N`), both bound to
+127.0.0.1 only with no dashboard unless `--dashboard` asks, or any scheduler
+(`--scheduler ADDRESS`). A progress bar on stderr.
 
 Results: `study.md` (Table III style: the mean and spread over seeds), `study.json`, and one
 PNG per sweep (matplotlib, imported only for the plots).
@@ -373,29 +374,50 @@ def _quiet_worker_shutdown() -> None:
     logging.getLogger("distributed.worker").setLevel(logging.CRITICAL)
 
 
+#: Routes of the HTTP servers a Dask scheduler and its workers start whatever they are
+#: told (distributed starts one even without a dashboard): none, unless a dashboard is asked
+#: for. They also listen on loopback only (below), on a port the system picks.
+LOOPBACK = "127.0.0.1"
+
+
+def local_cluster(workers: int, dashboard: str | None = None) -> Any:
+    """A Dask cluster of ours, every socket on 127.0.0.1 (TCP, ports the system picks): one
+    worker thread in this process (workers = 0) or `workers` processes. The HTTP servers
+    distributed always starts serve nothing; `dashboard` (HOST:PORT) asks for the
+    scheduler's dashboard there (and its pages: /status, /metrics, /info ...)."""
+    import dask
+    from dask.distributed import LocalCluster
+
+    routes: dict[str, list] = {"distributed.worker.http.routes": []}
+    if dashboard is None:
+        routes["distributed.scheduler.http.routes"] = []
+    with dask.config.set(routes):
+        return LocalCluster(n_workers=max(workers, 1), threads_per_worker=1,
+                            processes=workers > 0, host=LOOPBACK, protocol="tcp://",
+                            dashboard_address=dashboard or f"{LOOPBACK}:0",
+                            worker_dashboard_address=None,
+                            scheduler_kwargs={"dashboard": dashboard is not None})
+
+
 def run_tasks(tasks: Sequence[Task], scheduler: str | None = None, workers: int = 0,
               progress: bool = True,
-              on_done: Callable[[int, int], None] | None = None) -> dict[str, dict[str, Any]]:
+              on_done: Callable[[int, int], None] | None = None,
+              dashboard: str | None = None) -> dict[str, dict[str, Any]]:
     """Every task on Dask; results by task key (the order of completion does not matter).
 
-    scheduler: an address (tcp://127.0.0.1:8786) of a running scheduler; otherwise a local
-    cluster: in this process (workers = 0: one worker thread, Dask's inproc transport, no
-    socket) or `workers` processes bound to 127.0.0.1 only; neither starts a dashboard."""
-    from dask.distributed import Client, LocalCluster, as_completed
+    scheduler: an address (tcp://127.0.0.1:8786) of a running scheduler; otherwise a
+    `local_cluster` of `workers` processes (0: a worker thread in this process)."""
+    from dask.distributed import Client, as_completed
 
     cluster = None
     if scheduler is not None:
         client = Client(scheduler, timeout=30)
     else:
-        if workers <= 0:
-            # in this process: Dask's inproc:// transport, no socket at all
-            cluster = LocalCluster(n_workers=1, threads_per_worker=1, processes=False,
-                                   dashboard_address=None)
-        else:
-            cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
-                                   host="127.0.0.1", dashboard_address=None,
-                                   worker_dashboard_address=None)
+        cluster = local_cluster(workers, dashboard)
         client = Client(cluster)
+        if dashboard is not None:
+            print(f"study: the Dask dashboard: {cluster.dashboard_link}", file=sys.stderr,
+                  flush=True)
     bar = _progress(len(tasks), progress)
     results: dict[str, dict[str, Any]] = {}
     try:
