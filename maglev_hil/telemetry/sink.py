@@ -156,7 +156,7 @@ class RerunSink:
                           f"still {self._phase} when the run ended", warn_now=False)
         if self.path is not None and not (self.dropped_blocks or self.status != "ok"):
             try:
-                self._commit()
+                self._commit()  # a run with no row (it failed at connect): none made
             except OSError as exc:
                 self._give_up("incomplete", exc.strerror or str(exc), warn_now=False)
         if self.path is not None and (self.dropped_blocks or self.status != "ok"):
@@ -168,7 +168,10 @@ class RerunSink:
 
     def _commit(self) -> None:
         if self.staged is not None:
-            self.staged.commit()
+            if self.rows:
+                self.staged.commit()
+            else:  # no recording of a run that recorded nothing: an earlier file kept
+                self.staged.discard()
 
     def _discard(self) -> None:
         """An incomplete recording is not put in place: every block counted dropped."""
