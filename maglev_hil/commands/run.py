@@ -109,7 +109,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "(fields: docs/json-summary.md)")
     g.add_argument("--log", metavar="FILE", type=Path, default=None,
                    help="write every cycle's record to FILE (.npz with the timing arrays, or "
-                        ".csv); the logging process writes it, never the loop")
+                        ".csv); the logging process writes it, never the loop, to a "
+                        "temporary renamed onto FILE only when complete (an existing FILE "
+                        "is kept if the run records no row or the file cannot be written)")
     g.add_argument("--progress", action=argparse.BooleanOptionalAction, default=None,
                    help="live progress line on stderr (default: when stderr is a terminal)")
     g.add_argument("--excite", action="store_true",

@@ -15,7 +15,7 @@ from __future__ import annotations
 
 import contextlib
 from pathlib import Path
-from typing import Protocol, TextIO
+from typing import IO, Any, Protocol
 
 import numpy as np
 
@@ -108,7 +108,7 @@ class CsvSink(_FileSink):
         super().__init__(path)
         with self.out.open("w", encoding="utf-8", newline="") as f:
             records.write_csv_header(f)
-        self._f: TextIO | None = None
+        self._f: IO[Any] | None = None
         self._rows = 0
 
     def write(self, block: np.ndarray) -> None:

@@ -157,12 +157,14 @@ def add_telemetry_arguments(parser: argparse.ArgumentParser) -> None:
                    help="stream to the Rerun viewer, repeatable: spawn[=PORT] (start a "
                         "viewer), connect[=URL] (default rerun+http://127.0.0.1:9876/proxy), "
                         "serve[=[HOST:]PORT] (a gRPC server, bound to 127.0.0.1:9876 unless "
-                        "given). A viewer that is missing, slow or gone costs dropped "
-                        "telemetry blocks (counted in the summary), never the loop")
+                        "given; beyond loopback: a warning). spawn uses a viewer already on "
+                        "its port only if maglev-hil started it. A viewer that is missing, "
+                        "slow or gone costs dropped telemetry blocks (counted in the "
+                        "summary), never the loop")
     g.add_argument("--record", metavar="FILE.rrd", type=parse_record, default=None,
                    help="write the Rerun recording to FILE.rrd: every cycle, the run's "
                         "configuration and timing record ('maglev-hil metrics', 'report' "
-                        "and 'simulate --from' read it)")
+                        "and 'simulate --from' read it); renamed into place only complete")
 
 
 def outputs(args: argparse.Namespace) -> list[Output]:
