@@ -29,6 +29,7 @@ from typing import IO, Any
 
 import numpy as np
 
+from maglev_hil.files import Staged
 from maglev_hil.rig.rowring import RowRing
 
 #: How often the writer takes the rings' new rows.
@@ -72,11 +73,10 @@ class LogWriter:
     def __init__(self, path: Path, rings: dict[str, RowRing],
                  interval_s: float = INTERVAL_S) -> None:
         """OSError if `path` (np.savez's name for it: .npz appended unless it ends so)
-        cannot be created: before the run, not after it."""
+        cannot be staged (`files.Staged`): before the run, not after it."""
         path = Path(path)
         self.path = path if path.name.endswith(".npz") else path.with_name(path.name + ".npz")
-        with open(self.path, "wb"):
-            pass
+        self._out = Staged(self.path)  # renamed onto path when whole; an old file kept
         directory = self.path.parent
         self._spills = {prefix: _Spill(ring, directory) for prefix, ring in rings.items()}
         self._interval_s = interval_s
@@ -135,8 +135,11 @@ class LogWriter:
                 rows = spill.mapped()
                 arrays.update({f"{prefix}_{name}": rows[name] for name in rows.dtype.names or ()})
             arrays.update(extra or {})
-            np.savez(self.path, **arrays)
+            with self._out.open("wb") as fh:
+                np.savez(fh, **arrays)
+            self._out.commit()
         finally:
+            self._out.discard()  # nothing if committed
             self.close()
 
     def close(self) -> None:
