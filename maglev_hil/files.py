@@ -18,6 +18,7 @@ link), and a rename replaces a symlinked target itself, never the file it points
 from __future__ import annotations
 
 import contextlib
+import errno
 import os
 import re
 import stat
@@ -54,6 +55,8 @@ class Staged:
 
     def __init__(self, target: str | os.PathLike[str]) -> None:
         self.target = Path(target)
+        if self.target.is_dir() and not self.target.is_symlink():  # fails now, not at commit
+            raise IsADirectoryError(errno.EISDIR, os.strerror(errno.EISDIR), str(target))
         fd, name = tempfile.mkstemp(dir=self.target.parent or Path("."),
                                     prefix=f".{self.target.name}.", suffix=TEMP_SUFFIX)
         os.close(fd)

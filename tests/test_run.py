@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from fs_helpers import run_on_small_disk
 from loop_helpers import (
     load_log,
     load_rows,
@@ -140,15 +141,18 @@ def test_human_summary_and_csv_log(tmp_path: Path):
 def test_a_fault_outranks_a_log_that_cannot_be_written(tmp_path: Path):
     """The run faults and then its log cannot be written: exit 3 (the fault), and both are
     reported, one line each."""
-    log = tmp_path / "run.npz"
-    (tmp_path / "run.npz.part").mkdir()  # the log's temporary file cannot be created
-    rc, out, err = run_job(["--transport", "virtual", "--free-run", "--duration", "1",
-                            "--inject", "knock@100", "--log", str(log), "--json"])
+    d = tmp_path / "small"  # a 16 KiB tmpfs: the log cannot be written at the end
+    log = d / "run.npz"
+    r = run_on_small_disk([sys.executable, "-m", "maglev_hil", "--transport", "virtual",
+                           "--free-run", "--duration", "1", "--inject", "knock@100", "--log",
+                           str(log), "--json"], d, "run.npz", size="16k")
+    rc, out, err = r.returncode, r.stdout, r.stderr
     assert rc == exitcodes.SAFETY_FAULT
     lines = err.strip().splitlines()
     assert len(lines) == 2 and "Traceback" not in err
     assert "safety fault at cycle 100 " in lines[0] and lines[1].startswith(
-        f"maglev-hil: error: --log: {log}")
+        f"maglev-hil: error: --log: {log}: No space left on device")
+    assert r.listing == []  # nothing half-written left
     assert json.loads(out)["safety"]["faults"][0]["kind"] == "envelope"
 
 

@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 import psutil
 import pytest
+from fs_helpers import run_on_small_disk
 
 from maglev_hil import exitcodes, records
 from maglev_hil.files import Staged, staged
@@ -109,44 +110,23 @@ def test_a_symlinked_log_is_replaced_by_the_file_its_target_untouched(tmp_path, 
     assert records.load(log).size == ROWS_FREE_RUN == summary(p)["log"]["rows_written"]
 
 
-MOUNT_AND_RUN = """\
-set -e
-mount -t tmpfs -o size=64k tmpfs "$DIR"
-printf 'an earlier run' > "$DIR/run.npz"
-set +e
-"$@" > "$OUT/stdout" 2> "$OUT/stderr"
-echo $? > "$OUT/rc"
-ls -A "$DIR" > "$OUT/ls"
-cat "$DIR/run.npz" > "$OUT/kept"
-"""
-
-
 def test_a_full_disk_leaves_the_old_file_no_empty_one_and_counts_every_row_lost(tmp_path):
-    """ENOSPC for real: the --log directory is a 64 KiB tmpfs (the run's .npz is ~110 KiB),
-    mounted in a mount namespace of the run's own (`unshare -m`: root here; nothing is
-    mounted for anyone else, and it goes away with the run)."""
-    d, out = tmp_path / "small", tmp_path / "out"
-    d.mkdir()
-    out.mkdir()
-    env = {**os.environ, "DIR": str(d), "OUT": str(out)}
-    unshare = ["unshare", "-m", "--propagation", "private"] if os.geteuid() == 0 else \
-        ["unshare", "-r", "-m", "--propagation", "private"]
-    p = subprocess.run([*unshare, "sh", "-c", MOUNT_AND_RUN, "sh", *PY,
-                        "--transport", "virtual", "--free-run", "--duration", "1",
-                        "--log", str(d / "run.npz"), "--json"],
-                       capture_output=True, text=True, timeout=180, env=env)
-    assert p.returncode == 0, p.stderr  # the mount worked and the run ran
-    rc, err = int((out / "rc").read_text()), (out / "stderr").read_text()
-    assert rc == exitcodes.LOG_INCOMPLETE, err
-    lines = err.strip().splitlines()
-    assert len(lines) == 1 and "Traceback" not in err, err
+    """ENOSPC for real: the --log directory is a 64 KiB tmpfs (the run's .npz is ~110 KiB)
+    in a mount namespace of the run's own (tests/fs_helpers.py)."""
+    d = tmp_path / "small"
+    r = run_on_small_disk([*PY, "--transport", "virtual", "--free-run", "--duration", "1",
+                           "--log", str(d / "run.npz"), "--json"], d, "run.npz",
+                          existing="an earlier run")
+    assert r.returncode == exitcodes.LOG_INCOMPLETE, r.stderr
+    lines = r.stderr.strip().splitlines()
+    assert len(lines) == 1 and "Traceback" not in r.stderr, r.stderr
     assert "No space left on device" in lines[0] and lines[0].startswith("maglev-hil: error:")
-    log = json.loads((out / "stdout").read_text())["log"]
+    log = json.loads(r.stdout)["log"]
     assert log["rows"] == 1001 and log["rows_written"] == 0
     assert log["rows_lost"] == log["rows"] + log["ring_full_drops"], log
     assert f"{log['rows_lost']} of {log['rows']} rows missing" in lines[0]
-    assert (out / "ls").read_text().split() == ["run.npz"]  # no 0-byte file, no temporary
-    assert (out / "kept").read_text() == "an earlier run"
+    assert r.listing == ["run.npz"]  # no 0-byte file, no temporary
+    assert r.kept == b"an earlier run"
 
 
 def _logging_process(proc: subprocess.Popen, timeout_s: float = 60) -> psutil.Process:
