@@ -41,7 +41,8 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("maglev_hil.link",),
     ("maglev_hil", "maglev_hil.plant", "maglev_hil.config", "maglev_hil.records",
      "maglev_hil.sensor", "maglev_hil.metrics", "maglev_hil.rig_faults", "maglev_hil.argtypes",
-     "maglev_hil.exitcodes", "maglev_hil.deps", "maglev_hil.paper", "maglev_hil.scheduler"),
+     "maglev_hil.exitcodes", "maglev_hil.deps", "maglev_hil.paper", "maglev_hil.scheduler",
+     "maglev_hil.files"),
 )
 #: the host's wire backends: they talk to a rig over a link, never to the rig model
 WIRE = ("maglev_hil.transport.serial", "maglev_hil.transport.can", "maglev_hil.transport.wire")

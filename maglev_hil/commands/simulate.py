@@ -26,6 +26,7 @@ from maglev_hil.config import (
     load_controller,
     load_plant,
 )
+from maglev_hil.files import check_writable
 from maglev_hil.logging.offline import write_offline
 from maglev_hil.plant import DEFAULT_SUBSTEPS
 from maglev_hil.telemetry import (
@@ -234,7 +235,7 @@ def _main(args: argparse.Namespace) -> int:
         return fail(f"--period-s {step:g} is longer than --duration {args.duration:g}")
     if args.out is not None:
         try:
-            args.out.open("wb").close()  # fail now, not after the run
+            check_writable(args.out)  # fail now, not after the run; written whole after it
         except OSError as exc:
             return fail(f"--out {args.out}: {exc.strerror}")
     try:
