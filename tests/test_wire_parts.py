@@ -253,3 +253,30 @@ def test_the_drills_count_frames_from_the_arm_not_from_the_rigs_start():
     _reply(ep, other, other.arm_request(), 708 * period + 20)
     frame(708)
     assert ep.arm_frame == 9
+
+
+def _feed_steps(steps_us: list[int], period_s: float = 2e-3) -> list[str | None]:
+    """FrameChecks over consecutive frames whose timestamps step by `steps_us`, 2 ms apart
+    on the host (so the clock-rate rule has nothing to say)."""
+    from maglev_hil.transport.plausibility import Bounds, FrameChecks
+
+    fc = FrameChecks(period_s, Bounds(), beyond_m=0.02)
+    out, t, rx = [], 0, 0
+    out.append(fc.feed(0, t, 0.0, True, rx))
+    for k, dt in enumerate(steps_us, 1):
+        t += dt
+        rx += int(period_s * 1e9)
+        out.append(fc.feed(k, t, 0.0, True, rx))
+    return out
+
+
+def test_a_late_tick_and_the_early_ones_after_it_are_plausible():
+    # the firmware in QEMU after a stall: one long step (1.5 periods), then short ones
+    assert _feed_steps([3000, 310, 820, 400, 600, 2000, 2000]) == [None] * 8
+
+
+@pytest.mark.parametrize("step_us", [0, 16_000 - 16_384, 3_100])
+def test_four_steps_in_a_row_that_do_not_advance_or_run_fast_are_a_fault(step_us):
+    out = _feed_steps([2000, step_us, step_us, step_us, step_us])
+    assert out[:4] == [None] * 4 and out[4] is None
+    assert out[5] is not None and "4 frames in a row" in out[5], out

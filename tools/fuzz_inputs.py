@@ -11,7 +11,7 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
-from argparse import ArgumentTypeError
+from argparse import ArgumentTypeError, RawDescriptionHelpFormatter
 from pathlib import Path
 
 from tool_args import OneLineParser
@@ -26,7 +26,7 @@ def _count(text: str) -> int:
 
 
 def main() -> int:
-    p = OneLineParser(description=__doc__.split("\n\n")[0])
+    p = OneLineParser(description=__doc__, formatter_class=RawDescriptionHelpFormatter)
     p.add_argument("--examples", type=_count, default=2000,
                    help="drawn examples per property (CI: 200)")
     args = p.parse_args()

@@ -12,12 +12,14 @@ The rules and their bounds:
   timestamp step per step of its sequence counter within `PERIOD_TOLERANCE` (10 %) of the
   host's period. Rig time against rig seq, so the host's own jitter does not enter.
 * **Timestamp steps** (`FrameChecks.feed`): between two consecutive frames (seq + 1) the
-  timestamp steps one period within `STEP_TOLERANCE` (50 %); `STEP_FRAMES` (4) such steps
-  in a row off it (a clock 8x fast or frozen) is a fault at once, whatever the host's
-  timing. Wide, because a rig stamps each sample when its tick runs, and a tick may run
-  late (a busy firmware main loop, an emulated rig's process after a stall: 0.835 ms steps
-  were measured); only consecutive frames, because the 14-bit timestamp wraps every
-  16.384 ms and so aliases a longer step (5 frames at 8x, 40 ms, read as 7.232 ms).
+  timestamp must advance, by at most one period and `STEP_TOLERANCE` (50 %);
+  `STEP_FRAMES` (4) steps in a row that do not (a clock 8x fast, or frozen) are a fault at
+  once, whatever the host's timing. A short step is not judged: a rig stamps each sample
+  when its tick runs, and a late tick is followed by early ones (the firmware in QEMU after
+  a stall of its process stepped 0.31 ms at 500 Hz, 4 frames in a row); a slow clock is the
+  clock-rate rule's. Only consecutive frames, because the 14-bit timestamp wraps every
+  16.384 ms and so aliases a longer step (16 ms, 8x at 500 Hz, reads as -0.384 ms: not an
+  advance, so still caught).
 * **Clock rate**: over every window of at least `WINDOW_S` (1 s) of host
   receive time, the rig's clock advances between 1/`MAX_RATE` and `MAX_RATE` (2x) times the
   host's. Host or rig stalls move the two apart by the stall's length, so stalls adding up to
@@ -43,8 +45,8 @@ PERIOD_TOLERANCE = 0.10
 #: Host receive time per clock-rate window [s], and the ratio either way it may reach.
 WINDOW_S = 1.0
 MAX_RATE = 2.0
-#: A consecutive frame's timestamp step may differ from one period by this fraction, and
-#: this many such frames in a row are a fault.
+#: A consecutive frame's timestamp step may exceed one period by this fraction, and this
+#: many steps in a row that exceed it or do not advance are a fault.
 STEP_TOLERANCE = 0.5
 STEP_FRAMES = 4
 #: Sensor noise sigmas per reading in the position-step band.
@@ -115,7 +117,7 @@ class FrameChecks:
         if self._seq >= 0 and seq == self._seq + 1:
             want = self._period_us
             dt = t_us - self._t
-            if abs(dt - want) > STEP_TOLERANCE * want:
+            if dt <= 0 or dt > (1.0 + STEP_TOLERANCE) * want:
                 self._off += 1
                 if self._off >= STEP_FRAMES:
                     return (f"the rig's timestamps step {dt / 1e3:.3f} ms from one frame to "
