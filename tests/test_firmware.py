@@ -156,41 +156,21 @@ def test_the_simulated_rigs_plant_in_single_precision_follows_the_python_plant(
         assert x1 > 5e-3  # the disc was lifted: the comparison covers flight
 
 
-def _free_run_reference(tmp_path: Path, rate_hz: float, duration_s: float) -> dict:
-    """The same controller and plant on the Python rig model in free run (the virtual
-    transport, one period per cycle: no timing, so the same figures every time)."""
-    safety = tmp_path / "free-run.yaml"
-    safety.write_text("sensor:\n  timeout_s: 0.004\n")  # inside its 5 ms watchdog
-    out = subprocess.run([sys.executable, "-m", "maglev_hil", "--transport", "virtual",
-                          "--free-run", "--rate-hz", f"{rate_hz:g}", "--duration",
-                          f"{duration_s:g}", "--safety", str(safety), "--json"],
-                         capture_output=True, text=True, check=True, cwd=ROOT)
-    metrics: dict = json.loads(out.stdout)["metrics"]
-    return metrics
-
-
-def test_the_host_closes_the_loop_through_qemu_beside_the_python_rig(tmp_path: Path) -> None:
+def test_the_host_closes_the_loop_through_qemu(tmp_path: Path) -> None:
     """The main job over the pty against `maglev-hil rig --qemu`, 3 s at 500 Hz, with the
-    shared machine's watchdog and sensor timeout: a 12-byte command takes ~0.5 ms through
-    QEMU's UART, so at 1 kHz a loaded machine lands one in ten in the tick after the next
-    (docs/firmware.md); at 500 Hz it lands in its own, and the default controller's
-    pre-arm check passes at 2 ms. The run completes, lifts the disc from its support into
-    the settling band and holds it; beside the Python rig model's run of the same
-    controller (free run, the reference), the rise time (the first 30 ms, before a later
-    stall of this machine can move the disc) agrees within three periods (measured: 24-28
-    against 28 ms; the firmware's plant is single precision, its noise another stream, its
-    link slower) and the integrated error within the spread of the machine's stalls.
-    (Against the Python rig over a pty, both timed, tools/bench_qemu_loop.py.)"""
+    shared machine's watchdog, sensor timeout and reply timeout: a 12-byte command takes
+    ~0.5 ms through QEMU's UART, so at 1 kHz a loaded machine lands one in ten in the tick
+    after the next (docs/firmware.md); at 500 Hz it lands in its own, and the default
+    controller's pre-arm check passes at 2 ms. The run completes and lifts the disc from its
+    support into the settling band, and holds it there. What depends on this machine's
+    timing (the rise time and the integrated error beside the Python rig's, the cycles a
+    stall skipped) is tools/bench_qemu_loop.py's to measure, not this test's to assert; the
+    firmware's plant against the Python model is the test above, step by step."""
     if qemu.missing_tools():
         pytest.fail("needs " + ", ".join(qemu.missing_tools()), pytrace=False)
-    ref = _free_run_reference(tmp_path, 500.0, 3.0)
     q = bench_qemu_loop.one_run("qemu", 500.0, 3.0, 0, tmp_path)
-    assert q["status"] == 0, q
+    assert q["status"] == 0, (q["error"], q)
     assert q["settling_s"] is not None and q["final_abs_x1_um"] < 500.0, q
-    assert q["cycles"] > 1_200, q  # of 1,500: the rest skipped in stalls
-    assert q["missed_share"] < 0.5, q
-    assert abs(q["rise_s"] - ref["rise_time_s"]) <= 0.006, (q, ref)
-    assert 0.8 < q["iae_um_s"] / (ref["iae_m_s"] * 1e6) < 4, (q, ref)  # 1.1-1.25 measured
 
 
 def test_the_same_firmware_with_the_posix_hal_serves_the_host_over_a_pty(

@@ -19,7 +19,7 @@ import pytest
 from fake_rig import OTHER_TAG, FakeRig, Script
 
 from firmware_protocol import OVERVOLTAGE_NONE, RigState
-from maglev_hil.transport.plausibility import STEP_TOLERANCE
+from maglev_hil.transport.plausibility import MAX_RATE
 
 LINKS = ("serial", "slcan")
 #: per link: the host's loop rate and the fake rig's frame period (slcan: 500 Hz, the rate
@@ -177,11 +177,12 @@ def test_a_lost_refusal_does_not_disarm_another_hosts_run(link, safety):
 def test_rig_timestamps_fast_or_frozen_end_the_run(link, scale, safety):
     proc, rig = _run(link, Script(ts_scale=scale), safety)
     line = _one_line(proc, 4)
-    assert "the rig's timestamps step" in line and "4 frames in a row" in line, line
-    ratio = float(line.split("its clock runs ")[1].split("x")[0])
-    # consecutive frames only: frozen reads 0; 8x fast reads 8 at 1 kHz, but a step of 16 ms
-    # (8x at 500 Hz) is within the 14-bit timestamp's 16.384 ms wrap of -0.384 ms
-    assert ratio == 0.0 if scale == 0.0 else abs(ratio - 1.0) > STEP_TOLERANCE, line
+    assert "the rig's clock ran" in line and "the host's over" in line, line
+    ratio = float(line.split("the rig's clock ran ")[1].split("x")[0])
+    # outside the rule's band: frozen read 0.2x (what the unwrapping makes of a timestamp
+    # that never moves, measured), 8x fast reads 8 at 1 kHz and a negative
+    # ratio at 500 Hz (its 16 ms steps alias in the 14-bit timestamp to -0.384 ms)
+    assert not 1.0 / MAX_RATE <= ratio <= MAX_RATE, line
     _left_safe(rig)
 
 

@@ -255,9 +255,10 @@ def test_the_drills_count_frames_from_the_arm_not_from_the_rigs_start():
     assert ep.arm_frame == 9
 
 
-def _feed_steps(steps_us: list[int], period_s: float = 2e-3) -> list[str | None]:
-    """FrameChecks over consecutive frames whose timestamps step by `steps_us`, 2 ms apart
-    on the host (so the clock-rate rule has nothing to say)."""
+
+def _feed_steps(steps_us: list[int], period_s: float = 1e-3) -> list[str | None]:
+    """FrameChecks over consecutive frames whose timestamps step by `steps_us`, one period
+    apart on the host."""
     from maglev_hil.transport.plausibility import Bounds, FrameChecks
 
     fc = FrameChecks(period_s, Bounds(), beyond_m=0.02)
@@ -270,13 +271,16 @@ def _feed_steps(steps_us: list[int], period_s: float = 2e-3) -> list[str | None]
     return out
 
 
-def test_a_late_tick_and_the_early_ones_after_it_are_plausible():
-    # the firmware in QEMU after a stall: one long step (1.5 periods), then short ones
-    assert _feed_steps([3000, 310, 820, 400, 600, 2000, 2000]) == [None] * 8
+def test_late_and_early_ticks_are_plausible():
+    # an emulated rig on a loaded machine: steps of 2-2.5 ms for a while (its process
+    # waited for a CPU), then short ones as it catches up, over 3 s of host time
+    steps = ([2000, 2500, 2000, 2000] * 50 + [310, 820, 400, 600] * 100) * 2
+    steps += [1000] * (3000 - len(steps))
+    assert all(r is None for r in _feed_steps(steps))
 
 
-@pytest.mark.parametrize("step_us", [0, 16_000 - 16_384, 3_100])
-def test_four_steps_in_a_row_that_do_not_advance_or_run_fast_are_a_fault(step_us):
-    out = _feed_steps([2000, step_us, step_us, step_us, step_us])
-    assert out[:4] == [None] * 4 and out[4] is None
-    assert out[5] is not None and "4 frames in a row" in out[5], out
+@pytest.mark.parametrize("step_us", [0, 8000])
+def test_a_frozen_or_fast_clock_ends_within_its_first_window(step_us):
+    out = _feed_steps([step_us] * 1500)
+    first = next(i for i, r in enumerate(out) if r is not None)
+    assert 1000 <= first <= 1001 and "the rig's clock ran" in out[first], out[first]

@@ -54,7 +54,7 @@ def one_run(rig: str, rate_hz: float, duration_s: float, seed: int, where: Path,
             why = proc.stderr.read() if proc.stderr else ""
             raise RuntimeError(f"{rig} rig gave no port: {why}")
         host = [sys.executable, "-m", "maglev_hil", "--transport", "serial", "--port", port,
-                "--watchdog-ms", "250", "--safety", "shared-machine",
+                "--watchdog-ms", "250", "--reply-timeout-ms", "200", "--safety", "shared-machine",
                 "--rate-hz", f"{rate_hz:g}", "--duration", f"{duration_s:g}", "--json"]
         if controller:
             host += ["--controller", controller]

@@ -172,6 +172,27 @@ def hold(path: str) -> int:
     return fd
 
 
+def await_firmware(fd: int, timeout_s: float = START_S) -> None:
+    """Return once the firmware's first bytes (it sends a SensorFrame every tick, in every
+    state) come through the held pty, its input then discarded: QEMU notices the held pty
+    up to a second after it is opened and the board boots after that, so a host given the
+    path at once could send its GetVersion (3 tries of 20 ms) into nothing (measured: 5 of
+    10 runs of 3 s at 500 Hz beside a busy process). QemuError when nothing comes."""
+    import select
+
+    end = time.monotonic() + timeout_s
+    while (left := end - time.monotonic()) > 0:
+        ready, _, _ = select.select([fd], [], [], left)
+        if ready:
+            try:
+                if os.read(fd, 4096):
+                    termios.tcflush(fd, termios.TCIFLUSH)
+                    return
+            except BlockingIOError:
+                continue
+    raise QemuError(f"the firmware in QEMU sent nothing within {timeout_s:g} s")
+
+
 def run(period_s: float, watchdog_ms: int, boot_epoch: int, seed: int, plant: PlantConfig,
         noise_std_m: float | None, duration_s: float | None, priority: int | None,
         cpu: int | None, say: Callable[[str], None]) -> int:
@@ -189,6 +210,7 @@ def run(period_s: float, watchdog_ms: int, boot_epoch: int, seed: int, plant: Pl
     fd = -1
     try:
         fd = hold(path)
+        await_firmware(fd)
         try:
             policy = os.sched_getscheduler(proc.pid)
         except OSError:

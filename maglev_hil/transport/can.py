@@ -111,13 +111,15 @@ class CanTransport(WireTransport):
         opts = TransportOptions(period_s=period_s, plant=plant, inject=inject)
         return cls.from_options(opts, config=given, node=args.node,
                                 config_path=args.can_config, context=args.can_context,
-                                watchdog_ms=args.watchdog_ms)
+                                watchdog_ms=args.watchdog_ms,
+                                reply_timeout_ms=args.reply_timeout_ms)
 
     @classmethod
     def from_options(cls, opts: TransportOptions, config: dict[str, Any] | None = None,
                      node: int = DEFAULT_NODE, config_path: str | None = None,
                      context: str | None = None,
-                     watchdog_ms: int | None = None) -> CanTransport:
+                     watchdog_ms: int | None = None,
+                     reply_timeout_ms: int | None = None) -> CanTransport:
         if opts.inject:
             raise ValueError(f"--inject {opts.inject[0]}: a CAN rig's faults are injected at "
                              "the rig (maglev-hil rig --inject ...), not by the host")
@@ -127,7 +129,8 @@ class CanTransport(WireTransport):
         if opts.url and "channel" not in config:
             config["channel"] = opts.url
         return cls(config, node, opts.period_s, config_path, context, watchdog_ms=watchdog_ms,
-                   command_limits_v=driver_bounds(opts.plant), plant=opts.plant)
+                   command_limits_v=driver_bounds(opts.plant), plant=opts.plant,
+                   reply_timeout_ms=reply_timeout_ms)
 
     # -- the link ---------------------------------------------------------------------------
     def _new_decoder(self) -> Any:

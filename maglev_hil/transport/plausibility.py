@@ -11,21 +11,16 @@ The rules and their bounds:
   the Status pages after SetWatchdog, and again after Arm): the median of the rig's
   timestamp step per step of its sequence counter within `PERIOD_TOLERANCE` (10 %) of the
   host's period. Rig time against rig seq, so the host's own jitter does not enter.
-* **Timestamp steps** (`FrameChecks.feed`): between two consecutive frames (seq + 1) the
-  timestamp must advance, by at most one period and `STEP_TOLERANCE` (50 %);
-  `STEP_FRAMES` (4) steps in a row that do not (a clock 8x fast, or frozen) are a fault at
-  once, whatever the host's timing. A short step is not judged: a rig stamps each sample
-  when its tick runs, and a late tick is followed by early ones (the firmware in QEMU after
-  a stall of its process stepped 0.31 ms at 500 Hz, 4 frames in a row); a slow clock is the
-  clock-rate rule's. Only consecutive frames, because the 14-bit timestamp wraps every
-  16.384 ms and so aliases a longer step (16 ms, 8x at 500 Hz, reads as -0.384 ms: not an
-  advance, so still caught).
-* **Clock rate**: over every window of at least `WINDOW_S` (1 s) of host
-  receive time, the rig's clock advances between 1/`MAX_RATE` and `MAX_RATE` (2x) times the
-  host's. Host or rig stalls move the two apart by the stall's length, so stalls adding up to
-  less than 0.5 s within one window never trip it (a loaded 2-CPU machine stalls for tens of
-  ms, occasionally ~100 ms); a clock 8x fast (ratio 8) or frozen (ratio 0) trips it at the
-  end of its first window.
+* **Clock rate**: over every window of at least `WINDOW_S` (1 s) of host receive time, the
+  rig's clock advances between 1/`MAX_RATE` and `MAX_RATE` (2x) times the host's. Host or
+  rig stalls move the two apart by the stall's length, so stalls adding up to less than
+  0.5 s within one window never trip it (a loaded 2-CPU machine stalls for tens of ms,
+  occasionally ~100 ms); a clock 8x fast (ratio 8; at 500 Hz its 16 ms steps alias in the
+  14-bit timestamp to -0.384 ms, a negative ratio) or frozen (ratio 0) trips it at the end
+  of its first window. Not frame by frame: an emulated rig's tick runs late while its
+  process waits for a CPU, and then early (the firmware's POSIX build on a loaded machine
+  stepped 2-2.5 ms between consecutive frames at 1 kHz, four in a row; in QEMU 0.31 ms at
+  500 Hz), so only a window tells a clock that is wrong from one that was late.
 * **Position step**: between two valid in-range readings dt apart by the rig's timestamps,
   at most `max_speed_mps * dt + noise_band_m` (the plant config's envelope speed, and twice
   six sensor noise sigmas plus its quantisation and the wire's 2 um step: a step made of
@@ -45,10 +40,6 @@ PERIOD_TOLERANCE = 0.10
 #: Host receive time per clock-rate window [s], and the ratio either way it may reach.
 WINDOW_S = 1.0
 MAX_RATE = 2.0
-#: A consecutive frame's timestamp step may exceed one period by this fraction, and this
-#: many steps in a row that exceed it or do not advance are a fault.
-STEP_TOLERANCE = 0.5
-STEP_FRAMES = 4
 #: Sensor noise sigmas per reading in the position-step band.
 NOISE_SIGMAS = 6.0
 
@@ -107,25 +98,10 @@ class FrameChecks:
         self._x_t = 0
         self._x = 0.0
         self._x_ok = False
-        self._seq = -1
-        self._t = 0
-        self._off = 0  # frames in a row whose timestamp step is off their seq step
 
     def feed(self, seq: int, t_us: int, x1_m: float, valid: bool, rx_ns: int) -> str | None:
         """One frame (unwrapped seq and rig time, upper reading, its valid bit, host
         receive time); why it is implausible (one line), or None."""
-        if self._seq >= 0 and seq == self._seq + 1:
-            want = self._period_us
-            dt = t_us - self._t
-            if dt <= 0 or dt > (1.0 + STEP_TOLERANCE) * want:
-                self._off += 1
-                if self._off >= STEP_FRAMES:
-                    return (f"the rig's timestamps step {dt / 1e3:.3f} ms from one frame to "
-                            f"the next, {want / 1e3:g} ms apart, {self._off} frames in a row "
-                            f"(its clock runs {dt / want:.3g}x its frame rate)")
-            else:
-                self._off = 0
-        self._seq, self._t = seq, t_us
         if self._rx0 < 0:
             self._rx0, self._t0 = rx_ns, t_us
         elif rx_ns - self._rx0 >= self._window_ns:

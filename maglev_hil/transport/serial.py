@@ -77,11 +77,13 @@ class SerialTransport(WireTransport):
                   inject: tuple[str, ...] = ()) -> SerialTransport:
         return cls.from_options(TransportOptions(period_s=period_s, plant=plant, inject=inject,
                                                  url=args.port), baud=args.baud,
-                                watchdog_ms=args.watchdog_ms)
+                                watchdog_ms=args.watchdog_ms,
+                                reply_timeout_ms=args.reply_timeout_ms)
 
     @classmethod
     def from_options(cls, opts: TransportOptions, baud: int = DEFAULT_BAUD,
-                     watchdog_ms: int | None = None) -> SerialTransport:
+                     watchdog_ms: int | None = None,
+                     reply_timeout_ms: int | None = None) -> SerialTransport:
         if opts.inject:
             raise ValueError(f"--inject {opts.inject[0]}: a serial rig's faults are injected at "
                              "the rig (maglev-hil rig --inject ...), not by the host")
@@ -90,7 +92,8 @@ class SerialTransport(WireTransport):
         if not opts.url:
             raise ValueError("--transport serial needs --port PATH or URL")
         return cls(opts.url, baud, opts.period_s, watchdog_ms=watchdog_ms,
-                   command_limits_v=driver_bounds(opts.plant), plant=opts.plant)
+                   command_limits_v=driver_bounds(opts.plant), plant=opts.plant,
+                   reply_timeout_ms=reply_timeout_ms)
 
     # -- the link ---------------------------------------------------------------------------
     def _new_decoder(self) -> Any:

@@ -149,7 +149,7 @@ class WireTransport(Transport):
     def __init__(self, period_s: float = 1e-3, codec: HostCodec | None = None,
                  watchdog_ms: int | None = None,
                  command_limits_v: tuple[float, float] | None = None,
-                 plant: Any = None) -> None:
+                 plant: Any = None, reply_timeout_ms: int | None = None) -> None:
         super().__init__()
         if not period_s > 0.0:
             raise ValueError(f"period_s must be positive, got {period_s}")
@@ -158,6 +158,9 @@ class WireTransport(Transport):
         self.codec = codec if codec is not None else HostCodec()
         self.watchdog_ms = watchdog_ms_for(period_s) if watchdog_ms is None else watchdog_ms
         self.watchdog_s = self.watchdog_ms * 1e-3
+        #: each control request's wait for its reply (SPEC §5: 20 ms), per try
+        self.reply_timeout_s = (CONTROL_TIMEOUT_S if reply_timeout_ms is None
+                                else reply_timeout_ms * 1e-3)
         if command_limits_v is not None:  # the rig driver's bounds, as the host knows them
             self.command_limits_v = command_limits_v
         self.rig_version: tuple[int, int] | None = None
@@ -194,9 +197,10 @@ class WireTransport(Transport):
     def add_wire_arguments(group: Any) -> None:
         """The options every wire backend shares, declared once on the parser and listed in
         each backend's group (so each backend owns them)."""
-        existing = group._option_string_actions.get("--watchdog-ms")
-        if existing is not None:
-            group._group_actions.append(existing)
+        existing = [group._option_string_actions.get(f)
+                    for f in ("--watchdog-ms", "--reply-timeout-ms")]
+        if existing[0] is not None:
+            group._group_actions.extend(a for a in existing if a is not None)
             return
         group.add_argument("--watchdog-ms", metavar="MS", default=None,
                            type=bounded_int(WATCHDOG_MIN_MS, WATCHDOG_MAX_MS),
@@ -206,6 +210,13 @@ class WireTransport(Transport):
                                 "arms only if the rig answers OK and its Status pages (after "
                                 "SetWatchdog and after Arm) show this watchdog in force and an "
                                 "overvoltage limit at or above the safety limits (docs/rig.md)")
+        group.add_argument("--reply-timeout-ms", metavar="MS", default=None,
+                           type=bounded_int(1, 1000),
+                           help="how long the host waits for each reply to a control request "
+                                "(GetVersion, SetWatchdog, Arm: 3 tries each; default: "
+                                f"{CONTROL_TIMEOUT_S * 1e3:g} ms, SPEC §5). Longer for a rig "
+                                "that answers late: an emulated one on a loaded machine "
+                                "(QEMU, docs/firmware.md)")
 
     # -- backend hooks ---------------------------------------------------------------------
     @abstractmethod
@@ -253,7 +264,7 @@ class WireTransport(Transport):
             hint = self._no_reply_hint()
             raise TransportOpenError(f"{self.where}: " + (hint or (
                 f"no reply to GetVersion in {CONTROL_TRIES} tries of "
-                f"{CONTROL_TIMEOUT_S * 1e3:g} ms (is the rig running, on this port or "
+                f"{self.reply_timeout_s * 1e3:g} ms (is the rig running, on this port or "
                 "channel, at this baud rate or bitrate?)")))
         try:
             self.rig_version = codec.check_version(reply)
@@ -305,7 +316,7 @@ class WireTransport(Transport):
         wd = self._request(self.codec.control(Opcode.SET_WATCHDOG, asked))
         if wd is None:
             raise TransportError(f"{self.where}: no reply to SetWatchdog({asked} ms) in "
-                                 f"{CONTROL_TRIES} tries of {CONTROL_TIMEOUT_S * 1e3:g} ms: the "
+                                 f"{CONTROL_TRIES} tries of {self.reply_timeout_s * 1e3:g} ms: the "
                                  "watchdog in force is unknown; not arming")
         if wd.result != Result.OK:
             name = Result(wd.result).name if wd.result in set(Result) else str(wd.result)
@@ -540,16 +551,17 @@ class WireTransport(Transport):
         return volts_on_wire(upper_v)
 
     # -- the machinery -----------------------------------------------------------------------
-    def _request(self, req: Any, timeout_s: float = CONTROL_TIMEOUT_S,
+    def _request(self, req: Any, timeout_s: float | None = None,
                  tries: int = CONTROL_TRIES) -> ControlReply | None:
         """Send a Control request and wait for its reply (retried, SPEC §5); None if none."""
         is_reply = self.codec.is_reply_to
+        wait_s = self.reply_timeout_s if timeout_s is None else timeout_s
         self._awaiting = True
         try:
             for _ in range(tries):
                 self._replies.clear()
                 self._link_send(req)
-                end = time.monotonic_ns() + int(timeout_s * 1e9)
+                end = time.monotonic_ns() + int(wait_s * 1e9)
                 while True:
                     for r in self._replies:
                         if is_reply(r, req):
