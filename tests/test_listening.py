@@ -159,7 +159,7 @@ def headless_viewer(tmp_path: Path) -> dict[str, str]:
 
     exe = Path(rerun_cli.__file__).parent / "rerun"
     script = tmp_path / "viewer.sh"
-    script.write_text(f'#!/bin/sh\nexec "{exe}" --serve-grpc "$@"\n')
+    script.write_text(f'#!/bin/sh\nexec "{exe}" --serve-relay "$@"\n')
     script.chmod(0o755)
     run_dir = tmp_path / "run"
     run_dir.mkdir(mode=0o700)

@@ -20,9 +20,9 @@ from maglev_hil.telemetry.options import parse_record, parse_rerun
 def test_rerun_modes_default_to_loopback_and_rerun_s_port():
     spawn, connect, serve = (parse_rerun(m) for m in ("spawn", "connect", "serve"))
     assert (spawn.kind, spawn.host, spawn.port) == ("spawn", "127.0.0.1", 9876)
-    assert connect.target == "rerun+http://127.0.0.1:9876/proxy"
+    assert connect.target == "rerun+http://127.0.0.1:9876/relay"
     assert (serve.kind, serve.host, serve.port) == ("serve", "127.0.0.1", 9876)
-    assert serve.url == "rerun+http://127.0.0.1:9876/proxy"
+    assert serve.url == "rerun+http://127.0.0.1:9876/relay"
 
 
 @pytest.mark.parametrize("text, host, port", [
@@ -36,10 +36,11 @@ def test_serve_addresses(text, host, port):
 
 
 @pytest.mark.parametrize("text, url", [
-    ("connect=9", "rerun+http://127.0.0.1:9/proxy"),
-    ("connect=10.0.0.2:9876", "rerun+http://10.0.0.2:9876/proxy"),
+    ("connect=9", "rerun+http://127.0.0.1:9/relay"),
+    ("connect=10.0.0.2:9876", "rerun+http://10.0.0.2:9876/relay"),
+    ("connect=rerun+http://127.0.0.1:9877/relay", "rerun+http://127.0.0.1:9877/relay"),
     ("connect=rerun+http://127.0.0.1:9877/proxy", "rerun+http://127.0.0.1:9877/proxy"),
-    ("connect=rerun+http://127.0.0.1:9877", "rerun+http://127.0.0.1:9877/proxy"),
+    ("connect=rerun+http://127.0.0.1:9877", "rerun+http://127.0.0.1:9877/relay"),
 ])
 def test_connect_urls(text, url):
     assert parse_rerun(text).target == url

@@ -270,7 +270,7 @@ def _rerun_server(port: int) -> subprocess.Popen:
 
     cmd = viewer_command()
     assert cmd is not None
-    srv = subprocess.Popen([*cmd, "--serve-grpc", "--bind", "127.0.0.1", "--port", str(port)],
+    srv = subprocess.Popen([*cmd, "--serve-relay", "--bind", "127.0.0.1", "--port", str(port)],
                            stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
                            stderr=subprocess.DEVNULL, env={**os.environ, "RUST_LOG": "off"})
     end = time.monotonic() + 30

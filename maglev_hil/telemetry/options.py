@@ -6,13 +6,14 @@ sinks they make. Light: nothing here imports Rerun.
 
 `--rerun MODE` (repeatable): ``spawn[=PORT]`` starts a viewer (on 127.0.0.1:PORT, default
 9876) and streams to it; ``connect[=URL]`` streams to a viewer or server at URL (default
-rerun+http://127.0.0.1:9876/proxy; a bare PORT or HOST:PORT is accepted); ``serve[=ADDR]``
-runs a gRPC server in the logging process that viewers connect to, bound to 127.0.0.1:9876
-unless ADDR (PORT, HOST:PORT or [V6]:PORT) says otherwise (an address beyond loopback: one
-warning line). `spawn` reuses a viewer on its port only if maglev-hil started it (anything
-else listening there is refused, exit 2). `--record FILE.rrd` writes the recording to a
-private temporary, renamed onto FILE.rrd only when complete. Several at once, each its own
-stream: a slow one never holds up another.
+rerun+http://127.0.0.1:9876/relay; a bare PORT or HOST:PORT is accepted, and the older
+/proxy path too); ``serve[=ADDR]`` runs a Rerun relay (a gRPC server) in the logging
+process that viewers connect to, bound to 127.0.0.1:9876 unless ADDR (PORT, HOST:PORT or
+[V6]:PORT) says otherwise (an address beyond loopback: one warning line). `spawn` reuses a
+viewer on its port only if maglev-hil started it (anything else listening there is refused,
+exit 2). `--record FILE.rrd` writes the recording to a private temporary, renamed onto
+FILE.rrd only when complete. Several at once, each its own stream: a slow one never holds
+up another.
 """
 
 from __future__ import annotations
@@ -27,6 +28,10 @@ from urllib.parse import urlsplit
 DEFAULT_PORT = 9876
 LOOPBACK = "127.0.0.1"
 SCHEMES = ("rerun", "rerun+http", "rerun+https")
+#: A viewer's (or relay's) gRPC endpoint: /relay since rerun-sdk 0.47, which still accepts
+#: the older /proxy.
+ENDPOINT = "/relay"
+ENDPOINTS = (ENDPOINT, "/proxy")
 
 
 class TelemetryOptionError(ValueError):
@@ -59,7 +64,7 @@ class Output:
         if self.kind == "connect":
             return self.target
         host = f"[{self.host}]" if ":" in self.host else self.host
-        return f"rerun+http://{host}:{self.port}/proxy"
+        return f"rerun+http://{host}:{self.port}{ENDPOINT}"
 
 
 def _port(text: str, what: str) -> int:
@@ -103,11 +108,11 @@ def _host_port(text: str, what: str, default_host: str) -> tuple[str, int]:
 
 def _connect_url(text: str) -> str:
     if not text:
-        return f"rerun+http://{LOOPBACK}:{DEFAULT_PORT}/proxy"
+        return f"rerun+http://{LOOPBACK}:{DEFAULT_PORT}{ENDPOINT}"
     if "://" not in text:  # PORT or HOST:PORT
         host, port = _host_port(text, "connect", LOOPBACK)
         host = f"[{host}]" if ":" in host else host
-        return f"rerun+http://{host}:{port}/proxy"
+        return f"rerun+http://{host}:{port}{ENDPOINT}"
     u = urlsplit(text)
     if u.scheme not in SCHEMES:
         raise argparse.ArgumentTypeError(
@@ -119,10 +124,11 @@ def _connect_url(text: str) -> str:
         raise argparse.ArgumentTypeError(f"connect: bad port in {text!r}") from None
     if not u.hostname:
         raise argparse.ArgumentTypeError(f"connect: no host in {text!r}")
-    if u.path not in ("/proxy", ""):
+    if u.path not in (*ENDPOINTS, ""):
         raise argparse.ArgumentTypeError(
-            f"connect: the path must be /proxy (a Rerun viewer's endpoint), got {u.path!r}")
-    return text if u.path else text.rstrip("/") + "/proxy"
+            f"connect: the path must be {ENDPOINT} (a Rerun viewer's endpoint; /proxy is also "
+            f"accepted), got {u.path!r}")
+    return text if u.path else text.rstrip("/") + ENDPOINT
 
 
 def parse_rerun(text: str) -> Output:
@@ -155,7 +161,7 @@ def add_telemetry_arguments(parser: argparse.ArgumentParser) -> None:
         "docs/telemetry.md)")
     g.add_argument("--rerun", metavar="MODE", type=parse_rerun, action="append", default=[],
                    help="stream to the Rerun viewer, repeatable: spawn[=PORT] (start a "
-                        "viewer), connect[=URL] (default rerun+http://127.0.0.1:9876/proxy), "
+                        "viewer), connect[=URL] (default rerun+http://127.0.0.1:9876/relay), "
                         "serve[=[HOST:]PORT] (a gRPC server, bound to 127.0.0.1:9876 unless "
                         "given; beyond loopback: a warning). spawn uses a viewer already on "
                         "its port only if maglev-hil started it. A viewer that is missing, "

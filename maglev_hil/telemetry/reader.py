@@ -106,11 +106,12 @@ def read(path: str | Path) -> Recording:
     except RecordingError:
         raise
     except Exception as exc:  # noqa: BLE001 - the SDK's errors for a damaged file
-        first = (str(exc).strip().splitlines() or [type(exc).__name__])[0][:160]
-        if "trailer starts" in first:  # 0.47: a footer before the end, another after it
+        whole = str(exc).strip()  # matched whole: a long path must not push the words out
+        first = (whole.splitlines() or [type(exc).__name__])[0][:160]
+        if "trailer starts" in whole:  # 0.47: a footer before the end, another after it
             raise RecordingError(f"{p}: not a readable Rerun recording: holds more than one "
                                  "(files concatenated?): refused, not merged") from None
-        if "exceeds file size" in first or "unexpected end" in first.lower():
+        if "exceeds file size" in whole or "unexpected end" in whole.lower():
             raise RecordingError(f"{p}: not a readable Rerun recording: truncated "
                                  f"(Rerun: {first})") from None
         raise RecordingError(f"{p}: not a readable Rerun recording ({first})") from None

@@ -63,8 +63,8 @@ class Stream:
         if output.kind == "record":  # into the staged temporary, if one was made
             sink: Any = rr.FileSink(str(file_path or output.target))
         elif output.kind == "serve":
-            sink = rr.GrpcServerSink(bind_ip=output.host, port=output.port,
-                                     server_memory_limit=SERVER_MEMORY_LIMIT)
+            sink = rr.RelayServerSink(bind_ip=output.host, port=output.port,
+                                      server_memory_limit=SERVER_MEMORY_LIMIT)
         else:
             sink = rr.GrpcSink(output.url)
         blueprint = default_blueprint(output.live)
