@@ -23,7 +23,7 @@ from maglev_hil import exitcodes, records
 from maglev_hil.config import DEFAULT_CONTROLLER, DEFAULT_PLANT, load_controller
 from maglev_hil.safety import DEFAULT_SAFETY
 from maglev_hil.telemetry import layout
-from maglev_hil.telemetry.reader import read
+from maglev_hil.telemetry.reader import RecordingError, read
 
 PY = [sys.executable, "-m", "maglev_hil"]
 DEFAULT_NAME = load_controller(DEFAULT_CONTROLLER).name  # the main job's default controller
@@ -263,14 +263,15 @@ def test_connect_to_nothing_drops_counts_and_exits_promptly(resting_rig_plant):
     assert len(warnings) == 1 and "blocks dropped" in warnings[0]
 
 
-def _rerun_server(port: int) -> subprocess.Popen:
+def _rerun_server(port: int, *mode: str) -> subprocess.Popen:
     """Rerun's own gRPC server (the SDK's bundled binary, no window) on 127.0.0.1:port: what
-    a viewer is to --rerun connect."""
+    a viewer is to --rerun connect (`mode`: a relay, or ``--save FILE`` to keep the stream)."""
     from maglev_hil.telemetry.viewer import port_open, viewer_command
 
     cmd = viewer_command()
     assert cmd is not None
-    srv = subprocess.Popen([*cmd, "--serve-relay", "--bind", "127.0.0.1", "--port", str(port)],
+    srv = subprocess.Popen([*cmd, *(mode or ["--serve-relay"]), "--bind", "127.0.0.1",
+                            "--port", str(port)],
                            stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
                            stderr=subprocess.DEVNULL, env={**os.environ, "RUST_LOG": "off"})
     end = time.monotonic() + 30
@@ -310,6 +311,83 @@ def test_a_viewer_that_listens_gets_every_block_and_one_that_goes_away_is_counte
     assert 0 < o["dropped_blocks"] < o["blocks"], o  # what was delivered is not counted
     assert out["telemetry"]["close_s"] < 5.0, out["telemetry"]
     assert len([ln for ln in stderr.splitlines() if "warning: telemetry" in ln]) == 1, stderr
+
+
+def _received(saved: Path, out: Path, wait_s: float = 60.0):
+    """The run a Rerun client saved of a stream (`rerun --save`), once the file holds all of
+    it: such a file has no footer, so `rerun rrd optimize` writes one the reader takes."""
+    from maglev_hil.telemetry.viewer import viewer_command
+
+    cmd = viewer_command()
+    assert cmd is not None
+    end = time.monotonic() + wait_s
+    while True:
+        if saved.exists():
+            p = subprocess.run([*cmd, "rrd", "optimize", str(saved), "-o", str(out)],
+                               capture_output=True, timeout=60,
+                               env={**os.environ, "RUST_LOG": "off"})
+            if p.returncode == 0:
+                with contextlib.suppress(RecordingError):
+                    return read(out)  # a whole run: its summary (the last thing) is in
+        assert time.monotonic() < end, f"{saved}: no whole run within {wait_s:g} s"
+        time.sleep(0.5)
+
+
+def test_a_viewer_connected_to_receives_every_row_the_recording_holds(tmp_path: Path):
+    """What reaches the viewer, not only what the SDK accepted: Rerun's own server saves
+    the stream it is sent, and it holds the run's rows bit for bit, as --record does."""
+    port, saved, rrd = free_port(), tmp_path / "received.rrd", tmp_path / "run.rrd"
+    srv = _rerun_server(port, "--save", str(saved))
+    try:
+        p, out = run_json(["--transport", "virtual", "--free-run", "--duration", "2",
+                           "--rerun", f"connect={port}", "--record", str(rrd)])
+        assert p.returncode == exitcodes.OK, p.stderr
+        o = next(o for o in out["telemetry"]["outputs"] if o["output"] == "connect")
+        assert (o["status"], o["dropped_blocks"], o["rows"]) == ("ok", 0, 2001), o
+        got = _received(saved, tmp_path / "optimized.rrd")
+    finally:
+        srv.kill()
+        srv.wait()
+    want = read(rrd)
+    assert got.rows.size == 2001 and same_rows(got.rows, want.rows)
+    assert got.summary == want.summary and got.meta == want.meta
+
+
+def test_a_client_of_serve_receives_the_whole_recording(tmp_path: Path):
+    """`--rerun serve` end to end: a Rerun client (`rerun URL --save`, no window) connected
+    to the served recording gets what --record wrote of the same run, row for row."""
+    port, saved, rrd = free_port(), tmp_path / "received.rrd", tmp_path / "sim.rrd"
+    from maglev_hil.telemetry.viewer import viewer_command
+
+    cmd = viewer_command()
+    assert cmd is not None
+    sim = subprocess.Popen([*PY, "simulate", "--duration", "0.5", "--record", str(rrd),
+                            "--rerun", f"serve={port}"],
+                           stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    client = None
+    try:
+        line, end = "", time.monotonic() + 60
+        while "until Ctrl-C" not in line:
+            line = sim.stderr.readline()
+            assert (line or sim.poll() is None) and time.monotonic() < end, line
+        env = {k: v for k, v in os.environ.items() if k not in ("DISPLAY", "WAYLAND_DISPLAY")}
+        client = subprocess.Popen([*cmd, f"rerun+http://127.0.0.1:{port}/relay", "--save",
+                                   str(saved)], stdin=subprocess.DEVNULL,
+                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                                  env={**env, "RUST_LOG": "off"})
+        got = _received(saved, tmp_path / "optimized.rrd")
+        sim.send_signal(signal.SIGINT)
+        assert sim.wait(timeout=30) == 0
+    finally:
+        for proc in (sim, client):
+            if proc is not None:
+                proc.kill()
+                proc.wait()
+        assert sim.stderr is not None
+        sim.stderr.close()
+    want = read(rrd)
+    assert got.rows.size == 501 and same_rows(got.rows, want.rows)
+    assert got.summary == want.summary and got.meta == want.meta
 
 
 def test_spawn_without_a_display_is_one_warning_and_the_run_goes_on():

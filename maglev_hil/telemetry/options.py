@@ -199,7 +199,8 @@ def telemetry_sinks(args: argparse.Namespace, meta: dict[str, Any],
     for all. The .rrd file is created and a server's address tried now, so a bad path or a
     taken port fails before the run. `meta`: `telemetry.meta.build(...)`, with
     ``run["period_s"]`` and ``run["free_run"]`` for the derived timing series. `linger`:
-    servers stay up after close (an offline write; see `logging.offline`)."""
+    servers stay up after close (an offline write; see `logging.offline`); the other
+    outputs close as usual."""
     import uuid
 
     outs = outputs(args)
@@ -223,7 +224,9 @@ def telemetry_sinks(args: argparse.Namespace, meta: dict[str, Any],
             _warn_if_exposed(o)
         elif o.kind == "spawn":
             _check_spawn_port(o)
-        sinks.append(RerunSink(o, meta, rid, linger=linger, staged=staged))
+        # only a server lingers: a file is closed (its footer written) before its rename
+        sinks.append(RerunSink(o, meta, rid, linger=linger and o.kind == "serve",
+                               staged=staged))
     return sinks
 
 
