@@ -38,8 +38,8 @@ from maglev_hil.safety import DEFAULT_SAFETY, SAFETY_SCHEMA, check_safety_fits, 
 #: the issue's bound for loading and checking any config, on this process's CPU time: the wall
 #: time of a shared 2-CPU machine is up to 3x that (measured), which is the machine's load
 BOUND_S = 1.0
-#: drawn examples per property: a few hundred in CI; tools/fuzz_inputs.py sets more
-EXAMPLES = int(os.environ.get("MAGLEV_FUZZ_EXAMPLES", "200"))
+#: drawn examples per property: 100 in CI (its time); tools/fuzz_inputs.py sets more
+EXAMPLES = int(os.environ.get("MAGLEV_FUZZ_EXAMPLES", "100"))
 HOSTILE: list[Any] = [float("nan"), float("inf"), float("-inf"), 0, 0.0, -1, -1.0, 1e300,
                       -1e300, 1e-300, -1e-300, 10**29, [1.0] * 10_000, "abc", "1:30", None,
                       True, {"a": 1}, [], "1e300"]

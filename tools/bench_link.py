@@ -16,7 +16,7 @@ the host loop's CPU at its priority and one on the rig's CPU at the rig's, the p
 loop) take turns in `--rounds` interleaved rounds, the order rotating each round, so that
 each sees the same weather (this VM's stalls come in bursts of seconds). Each link runs
 `--duration` seconds in all at `--rate-hz`; the rig gets a 250 ms watchdog and the host the
-packaged shared-machine safety file (a 200-cycle sensor timeout), so a stall of this machine
+packaged shared-machine safety file (a 200 ms sensor timeout), so a stall of this machine
 costs samples, not the run (the figures still include the stall). The round trips of all
 rounds are pooled (1 us histograms). Beside them, how the loop regulated over each link (the
 median over rounds of the settling time and the residual's standard deviation, from the

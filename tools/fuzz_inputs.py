@@ -28,7 +28,7 @@ def _count(text: str) -> int:
 def main() -> int:
     p = OneLineParser(description=__doc__, formatter_class=RawDescriptionHelpFormatter)
     p.add_argument("--examples", type=_count, default=2000,
-                   help="drawn examples per property (CI: 200)")
+                   help="drawn examples per property (CI: 100)")
     args = p.parse_args()
     env = {**os.environ, "MAGLEV_FUZZ_EXAMPLES": str(args.examples)}
     return subprocess.run([sys.executable, "-m", "pytest", "-q", "-s", "-p", "no:cacheprovider",

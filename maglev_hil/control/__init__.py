@@ -27,7 +27,14 @@ def build_controller(
 
     With `estimator.feed_bias` in the config and an `estimator` that estimates an
     acceleration bias (the Kalman filter), the implicit law's prediction takes that bias at
-    every update: the offset mechanism of docs/control-study.md."""
+    every update: the offset mechanism of docs/control-study.md. ConfigError (one line) when
+    the controller's output clamp, each bound defaulting to the plant's input bound, is
+    empty: each config can be valid alone and the pair not."""
+    lo = pc.params.u_min if cc.u_min is None else cc.u_min
+    hi = pc.params.u_max if cc.u_max is None else cc.u_max
+    if not lo < hi:
+        raise ConfigError(f"controller output.u_min / u_max with the plant's input bounds: "
+                          f"[{lo:g}, {hi:g}] V is empty (u_min must be < u_max)")
     ctrl = PPIController(
         cc.gains,
         period_s or cc.period_s,
