@@ -88,7 +88,6 @@ class FrameChecks:
         self.bounds = bounds
         self._beyond = beyond_m  # what an out-of-range reading reads as (left to safety)
         self._window_ns = int(WINDOW_S * 1e9)
-        self._period_us = period_s * 1e6
         self.reset()
 
     def reset(self) -> None:
