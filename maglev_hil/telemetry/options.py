@@ -171,6 +171,13 @@ def add_telemetry_arguments(parser: argparse.ArgumentParser) -> None:
                    help="write the Rerun recording to FILE.rrd: every cycle, the run's "
                         "configuration and timing record ('maglev-hil metrics', 'report' "
                         "and 'simulate --from' read it); renamed into place only complete")
+    g.add_argument("--trigger", metavar="EXPR", action="append", default=[],
+                   help="single shot, repeatable: on the first cycle that matches EXPR "
+                        "(fault, deadline, FIELD>V or FIELD<V: x1, u, x2 or a record field, "
+                        "SI units), keep the rows from pre= s before it to post= s after it "
+                        "(default 0.5 each) as a recording of its own, out=FILE.rrd or "
+                        "beside --record as FILE.trigger.rrd, and mark it on the live "
+                        "outputs; e.g. --trigger 'x1>0.0005,pre=0.2,post=0.1'")
 
 
 def outputs(args: argparse.Namespace) -> list[Output]:
@@ -204,7 +211,8 @@ def telemetry_sinks(args: argparse.Namespace, meta: dict[str, Any],
     import uuid
 
     outs = outputs(args)
-    if not outs:
+    triggers = _triggers(args)  # a bad expression fails before anything is made
+    if not outs and not triggers:
         return []
     from maglev_hil.files import Staged
     from maglev_hil.telemetry.sink import RerunSink
@@ -227,6 +235,49 @@ def telemetry_sinks(args: argparse.Namespace, meta: dict[str, Any],
         # only a server lingers: a file is closed (its footer written) before its rename
         sinks.append(RerunSink(o, meta, rid, linger=linger and o.kind == "serve",
                                staged=staged))
+    try:
+        return sinks + _trigger_sinks(triggers, meta, [s for s in sinks if s.output.live])
+    except TelemetryOptionError:
+        for s in sinks:  # the --record temporary made above goes too
+            if s.staged is not None:
+                s.staged.discard()
+        raise
+
+
+def _triggers(args: argparse.Namespace) -> list[tuple[Any, str]]:
+    """--trigger's expressions parsed, each with its file: out= or beside --record."""
+    from maglev_hil.telemetry.trigger import default_out, parse_trigger
+
+    record = getattr(args, "record", None)
+    taken = {record.target: "--record"} if record is not None else {}
+    out = []
+    for text in getattr(args, "trigger", None) or []:
+        t = parse_trigger(text)
+        path = t.out or default_out(None if record is None else record.target)
+        if path is None:
+            raise TelemetryOptionError(f"--trigger {text}: where to? give out=FILE.rrd, or "
+                                       "--record FILE.rrd (the capture goes beside it)")
+        if path in taken:
+            raise TelemetryOptionError(f"--trigger {text}: {path} is also {taken[path]}'s "
+                                       "file; give it out=FILE.rrd")
+        taken[path] = f"--trigger {text}"
+        out.append((t, path))
+    return out
+
+
+def _trigger_sinks(triggers: list[tuple[Any, str]], meta: dict[str, Any],
+                   live: list[Any]) -> list[Any]:
+    from maglev_hil.files import Staged
+    from maglev_hil.telemetry.trigger import TriggerSink
+
+    sinks = []
+    for t, path in triggers:
+        try:
+            staged = Staged(path)
+        except OSError as exc:
+            raise TelemetryOptionError(f"--trigger {t.text}: {path}: "
+                                       f"{exc.strerror or exc}") from None
+        sinks.append(TriggerSink(t, path, meta, staged, live))
     return sinks
 
 
@@ -284,4 +335,6 @@ def summary(reports: list[dict[str, Any]], close_s: float | None = None) -> dict
         "dropped_blocks": sum(r["dropped_blocks"] for r in tel),
         "dropped_rows": sum(r["dropped_rows"] for r in tel),
         "outputs": [{k: v for k, v in r.items() if k != "kind"} for r in tel],
+        "triggers": [{k: v for k, v in r.items() if k != "kind"} for r in reports
+                     if r.get("kind") == "trigger"],
     }

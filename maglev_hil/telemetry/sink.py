@@ -91,6 +91,7 @@ class RerunSink:
         self._phase_t = time.monotonic()
         self._warned = False
         self._closed = False
+        self._marks: list[Any] = []  # events for the log (a trigger's), sent with the blocks
 
     @property
     def _phase(self) -> str:
@@ -125,6 +126,14 @@ class RerunSink:
         except queue.Full:
             with self._lock:
                 self._drop(1, block.size)
+
+    def mark(self, cycle: int, t_s: float, level: str, text: str) -> None:
+        """An event for this output's log (a --trigger that fired), sent with the next
+        blocks; never blocks."""
+        from maglev_hil.telemetry.layout import Event
+
+        with self._lock:
+            self._marks.append(Event(cycle, t_s, level, text))
 
     def begin_close(self, extra: dict[str, Any]) -> None:
         """Tell the telemetry thread to finish (so several outputs finish at once)."""
@@ -300,6 +309,10 @@ class RerunSink:
                 with self._lock:
                     self._pending[0] += len(blocks)
                     self._pending[1] += sum(b.size for b in blocks)
+            with self._lock:
+                marks, self._marks = self._marks, []
+            if marks:
+                stream.send_events(marks)
             now = time.monotonic()
             if live and not stop and now >= next_probe:
                 if self._confirm(stream, PROBE_TIMEOUT_S):

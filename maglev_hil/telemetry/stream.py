@@ -122,6 +122,10 @@ class Stream:
         d.advance(block)
         self.last = (int(cyc[-1]), float(t[-1]))
 
+    def send_events(self, events: list[layout.Event]) -> None:
+        """Events from outside the record (a --trigger that fired) on the events log."""
+        self._events(events)
+
     def _events(self, events: list[layout.Event]) -> None:
         if not events:
             return
