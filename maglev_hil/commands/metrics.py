@@ -73,7 +73,7 @@ def main(args: argparse.Namespace) -> int:
         except OSError as exc:
             return fail(f"--csv {args.csv}: {exc.strerror or exc}")
     runs = [{k: v for k, v in s.items() if not k.startswith("_")} for s in scores]
-    agg = aggregate([r["metrics"] for r in runs if r["metrics"] is not None])
+    agg = aggregate(complete_metrics(runs))
     if args.json:
         print(json.dumps({"runs": runs, "aggregate": agg}, allow_nan=False))
     else:
@@ -81,6 +81,12 @@ def main(args: argparse.Namespace) -> int:
         if args.csv is not None:
             print(f"record rows written to {args.csv}")
     return exitcodes.OK
+
+
+def complete_metrics(runs: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The metrics that go into a mean: of runs that completed (a faulted or diverged run
+    is flagged, not averaged with the others)."""
+    return [r["metrics"] for r in runs if r["metrics"] is not None and not r.get("fault")]
 
 
 def write_csv(path: Path, scores: list[dict[str, Any]]) -> None:
@@ -108,6 +114,8 @@ def human(runs: list[dict[str, Any]], agg: dict[str, Any]) -> str:
         where = run.get("transport") or run.get("mode") or ""
         lines.append(f"{r['file']}: {r['kind']}, {run.get('controller', '?')}"
                      f"{' on ' + where if where else ''}, {r['cycles']} cycles")
+        if r.get("fault"):
+            lines.append(f"  FAULTED (not in the mean): {r['fault']}")
         for key, label, unit in LINES:
             lines.append(f"  {label:<18}{_fmt(m.get(key), unit)}")
         if t is not None:
@@ -119,7 +127,10 @@ def human(runs: list[dict[str, Any]], agg: dict[str, Any]) -> str:
             lines.append(f"  deadline misses   {t['deadline_misses']} (skipped cycles "
                          f"{t['skipped_cycles']})")
     if len(runs) > 1:
-        lines.append(f"over {len(runs)} recordings: mean +- std (n)")
+        kept = sum(1 for r in runs if not r.get("fault"))
+        lines.append(f"over {kept} of {len(runs)} recordings (the faulted left out): "
+                     "mean +- std (n)" if kept < len(runs)
+                     else f"over {len(runs)} recordings: mean +- std (n)")
         for key, label, unit in LINES:
             a = agg.get(key) or {}
             sd = a.get("std")

@@ -9,7 +9,7 @@ from pathlib import Path
 
 from maglev_hil import exitcodes
 from maglev_hil.commands._common import fail
-from maglev_hil.commands.metrics import load_scores
+from maglev_hil.commands.metrics import complete_metrics, load_scores
 from maglev_hil.deps import pyplot
 from maglev_hil.files import remove_owned, write_text
 
@@ -64,7 +64,7 @@ def main(args: argparse.Namespace) -> int:
     try:
         out.mkdir(parents=True, exist_ok=True)
         pngs = figures(plt, scores, out)  # each staged: a link in their place is replaced
-        agg = aggregate([s["metrics"] for s in scores if s["metrics"] is not None])
+        agg = aggregate(complete_metrics(scores))  # a faulted run: flagged, not averaged
         md = write_text(out / "report.md", markdown(scores, agg, pngs))  # last: the manifest
         remove_owned(out, before - {p.name for p in [*pngs, md]})  # an earlier report's
     except OSError as exc:

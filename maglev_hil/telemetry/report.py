@@ -1,8 +1,8 @@
-"""A report of one or more recordings: PNG figures in the style of the paper's (position,
-input with a zoom past the initial spike, the converged part, the loop's timing histogram)
-and a Markdown summary (`report.md`: the metrics per recording and their mean and spread,
-the timing, how each recording was made). The output depends only on the recordings: the
-same files give the same report."""
+"""A report of one or more recordings: the figures (`telemetry.figures`) and a Markdown
+summary (`report.md`: the metrics per recording, each run that faulted flagged and kept out
+of the mean and spread of the others, the differences against the first recording, the
+timing, how each recording was made). The output depends only on the recordings: the same
+files give the same report."""
 
 from __future__ import annotations
 
@@ -10,177 +10,13 @@ import math
 from pathlib import Path
 from typing import Any
 
-import numpy as np
+from maglev_hil.telemetry.figures import figures
 
-from maglev_hil.files import save_figure
-from maglev_hil.records import FLAG_FINAL, FLAG_FRAME
-
-#: Where the converged part starts when no recording settled: the paper's residual window.
-ZOOM_FROM_S = 8.0
-#: The input figure's zoomed panel starts after the initial transient.
-INPUT_ZOOM_FROM_S = 0.05
-BAND_FRAC = 0.05
+__all__ = ["COLUMNS", "FILES", "MANIFEST", "differences", "figures", "manifest", "markdown"]
 
 
 def _label(s: dict[str, Any]) -> str:
     return Path(s["file"]).stem
-
-
-def _series(rows: np.ndarray) -> dict[str, np.ndarray]:
-    """The cycles that used a sample: time, the trajectory (true where known), measured,
-    command."""
-    r = rows[((rows["flags"] & FLAG_FRAME) != 0) & ((rows["flags"] & FLAG_FINAL) == 0)]
-    x1t = r["x1_true_m"]
-    traj = x1t if r.size and np.all(np.isfinite(x1t)) else r["y_m"]
-    return {"t": r["t_s"], "x1": traj, "y": r["y_m"], "u": r["u_cmd_v"],
-            "truth": np.array(r.size > 0 and bool(np.all(np.isfinite(x1t))))}
-
-
-def _span(arrays: list[np.ndarray], margin: float = 0.08) -> tuple[float, float] | None:
-    vals = [a[np.isfinite(a)] for a in arrays]
-    vals = [v for v in vals if v.size]
-    if not vals:
-        return None
-    lo = min(float(v.min()) for v in vals)
-    hi = max(float(v.max()) for v in vals)
-    pad = margin * (hi - lo) or margin * max(abs(lo), abs(hi), 1e-30)
-    return lo - pad, hi + pad
-
-
-def figures(plt: Any, scores: list[dict[str, Any]], out: Path) -> list[Path]:
-    """Write the PNGs into `out`; their paths, in order."""
-    series = [(_label(s), _series(s["_rows"]), s) for s in scores]
-    paths = [_position(plt, series, out / "position.png"),
-             _input(plt, series, out / "input.png"),
-             _zoom(plt, series, out / "position_zoom.png")]
-    if any(s["timing"] is not None for s in scores):
-        paths.append(_timing(plt, scores, out / "timing.png"))
-    return paths
-
-
-def _finish(plt: Any, fig: Any, path: Path) -> Path:
-    fig.tight_layout()
-    save_figure(fig, path, dpi=110)
-    plt.close(fig)
-    return path
-
-
-def _legend(ax: Any, n: int) -> None:
-    if n > 1 or ax.get_legend_handles_labels()[0]:
-        ax.legend(fontsize=7 if n > 4 else 8, ncol=2 if n > 6 else 1)
-
-
-def _position(plt: Any, series: list, path: Path) -> Path:
-    fig, axes = plt.subplots(2, 1, figsize=(7, 5.6))
-    x0s = [abs(float(d["x1"][0])) for _, d, _ in series if d["x1"].size]
-    settled = [s["metrics"].get("settling_time_s") for _, _, s in series if s["metrics"]]
-    settled = [v for v in settled if v is not None and math.isfinite(v)]
-    t_end = max((float(d["t"][-1]) for _, d, _ in series if d["t"].size), default=0.0)
-    early = min(t_end, max(0.2, 4.0 * max(settled, default=0.05)))
-    for ax, upto, title in ((axes[0], None, "(a) the whole run"),
-                            (axes[1], early, f"(b) the transient, t ≤ {early:.3g} s")):
-        for label, d, _ in series:
-            m = slice(None) if upto is None else d["t"] <= upto
-            ax.plot(d["t"][m], d["x1"][m] * 1e3, lw=1.1,
-                    label=f"{label} ({'true' if d['truth'] else 'measured'} x1)")
-        ax.axhline(0.0, color="0.3", ls="--", lw=0.9, label="set point")
-        if x0s:
-            band = BAND_FRAC * max(x0s) * 1e3
-            ax.axhspan(-band, band, color="0.85", alpha=0.5, lw=0, label="±5 % band")
-        ax.set_ylabel("x1 [mm]")
-        ax.set_title(title, fontsize=9, loc="left")
-        ax.grid(True, alpha=0.3)
-    axes[1].set_xlabel("t [s]")
-    fig.suptitle("position x1 = ξ − ξ* against the set point", fontsize=10)
-    _legend(axes[0], len(series))
-    return _finish(plt, fig, path)
-
-
-def _input(plt: Any, series: list, path: Path) -> Path:
-    fig, (a, b) = plt.subplots(2, 1, figsize=(7, 5.2), sharex=True)
-    for label, d, _ in series:
-        a.plot(d["t"], d["u"], lw=1.0, label=label)
-        b.plot(d["t"], d["u"], lw=1.0, label=label)
-    a.set_title("(a) input u after the safety supervisor", fontsize=9, loc="left")
-    b.set_title(f"(b) the same, y axis fitted to t ≥ {INPUT_ZOOM_FROM_S:g} s", fontsize=9,
-                loc="left")
-    lim = _span([d["u"][d["t"] >= INPUT_ZOOM_FROM_S] for _, d, _ in series])
-    if lim is not None:
-        b.set_ylim(*lim)
-    for ax in (a, b):
-        ax.set_ylabel("u [V]")
-        ax.grid(True, alpha=0.3)
-    b.set_xlabel("t [s]")
-    _legend(a, len(series))
-    return _finish(plt, fig, path)
-
-
-def _zoom(plt: Any, series: list, path: Path) -> Path:
-    settled = [s["metrics"].get("settling_time_s") for _, _, s in series if s["metrics"]]
-    settled = [v for v in settled if v is not None and math.isfinite(v)]
-    t_end = max((float(d["t"][-1]) for _, d, _ in series if d["t"].size), default=0.0)
-    start = max(settled) if settled else ZOOM_FROM_S
-    if start >= t_end:
-        start = 0.0
-    fig, ax = plt.subplots(figsize=(7, 3.2))
-    shown = []
-    for label, d, _ in series:
-        m = d["t"] >= start
-        ax.plot(d["t"][m], d["y"][m] * 1e6, lw=0.6, alpha=0.6, label=f"{label} measured")
-        shown.append(d["y"][m])
-        if d["truth"]:
-            ax.plot(d["t"][m], d["x1"][m] * 1e6, lw=1.1, label=f"{label} true")
-    ax.axhline(0.0, color="0.3", ls="--", lw=0.9)
-    vals = np.concatenate(shown) if shown else np.empty(0)
-    vals = vals[np.isfinite(vals)]
-    if vals.size:  # the band edge the record starts at is not what this figure is about
-        lo, hi = np.percentile(vals * 1e6, [0.05, 99.95])
-        pad = 0.15 * (hi - lo) or 1.0
-        ax.set_ylim(lo - pad, hi + pad)
-    ax.set_xlabel("t [s]")
-    ax.set_ylabel("x1 [µm]")
-    ax.set_title(f"converged part (t ≥ {start:.3g} s{', the latest settling' if settled else ''})",
-                 fontsize=10)
-    ax.grid(True, alpha=0.3)
-    _legend(ax, len(series))
-    return _finish(plt, fig, path)
-
-
-def _timing(plt: Any, scores: list[dict[str, Any]], path: Path) -> Path:
-    fig, axes = plt.subplots(1, 3, figsize=(10, 3.2))
-    panels = (("compute_ns", "compute [µs]"), ("wake_latency_ns", "wake-up latency [µs]"),
-              ("period_error", "|period error| [µs]"))
-    for ax, (key, title) in zip(axes, panels, strict=True):
-        for s in scores:
-            t = s["_timing"]
-            if not t:
-                continue
-            if key == "period_error":
-                iv = t.get("timing_interval_ns")
-                if iv is None or iv.size < 2 or s["run"].get("free_run"):
-                    continue
-                v = np.abs(iv[1:] - float(s["run"]["period_s"]) * 1e9) / 1e3
-            else:
-                a = t.get(f"timing_{key}")
-                if a is None or (key == "wake_latency_ns" and s["run"].get("free_run")):
-                    continue
-                v = a / 1e3
-            v = v[v > 0] if key != "compute_ns" else v
-            if v.size:
-                bins = np.logspace(np.log10(max(v.min(), 0.01)), np.log10(v.max() * 1.01), 60)
-                ax.hist(v, bins=bins, histtype="step", label=_label(s))
-        if ax.patches:
-            ax.set_xscale("log")
-            ax.set_yscale("log")
-        else:
-            ax.text(0.5, 0.5, "n/a (free run: no wall-clock period)", ha="center",
-                    va="center", transform=ax.transAxes, fontsize=8, color="0.4")
-        ax.set_title(title, fontsize=9)
-        ax.set_xlabel("µs")
-        ax.grid(True, alpha=0.3)
-    axes[0].set_ylabel("cycles")
-    _legend(axes[0], len(scores))
-    return _finish(plt, fig, path)
 
 
 def _f(v: Any, spec: str = ".4g") -> str:
@@ -195,7 +31,8 @@ COLUMNS = (("settling_time_s", "settling [s]"), ("overshoot_m", "overshoot [m]")
 
 #: Every file a report may write; report.md's last line lists those it did (`MANIFEST`), so a
 #: later report into the same directory replaces or removes only those.
-FILES = ("report.md", "position.png", "input.png", "position_zoom.png", "timing.png")
+FILES = ("report.md", "position.png", "input.png", "residual.png", "xy.png", "timing.png",
+         "position_zoom.png")  # the last: earlier reports' only (removed when listed)
 MANIFEST = "<!-- maglev-hil report files: "
 
 
@@ -209,24 +46,68 @@ def manifest(text: str) -> set[str] | None:
     return set(FILES) if lines[:1] == ["# maglev-hil report"] else None
 
 
+def differences(scores: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Each recording after the first against the first (A): per metric of `COLUMNS`, A's
+    value, its own, the difference (it − A) and the relative difference ((it − A) / |A|;
+    None where a value is missing or A is 0)."""
+    if len(scores) < 2:
+        return []
+    a = scores[0]["metrics"] or {}
+    out = []
+    for s in scores[1:]:
+        m = s["metrics"] or {}
+        per: dict[str, dict[str, float | None]] = {}
+        for k, _ in COLUMNS:
+            va, vb = a.get(k), m.get(k)
+            d = None if va is None or vb is None else float(vb) - float(va)
+            per[k] = {"a": va, "b": vb, "diff": d,
+                      "rel": None if d is None or not va else d / abs(float(va))}
+        out.append({"a": _label(scores[0]), "b": _label(s), "metrics": per})
+    return out
+
+
+def _window(m: dict[str, Any]) -> str:
+    w = m.get("residual_window_s")
+    return "—" if not w else f"{w[0]:.3g}–{w[1]:.3g} s"
+
+
 def markdown(scores: list[dict[str, Any]], agg: dict[str, Any], pngs: list[Path]) -> str:
-    """report.md: the recordings, their metrics (and mean ± std), timing, figures, origin;
-    last, the manifest of the files written."""
+    """report.md: the recordings, their metrics (and the mean ± std of those that completed),
+    the faulted ones, the differences against the first, timing, figures, origin; last,
+    the manifest of the files written. `agg`: `metrics.aggregate` of the completed runs."""
+    kept = [s for s in scores if not s.get("fault")]
     out = ["# maglev-hil report", "",
            f"{len(scores)} recording(s). Metrics as `maglev-hil metrics` computes them (the "
-           "run's own summary code); residuals over 8-10 s of the measured position.", "",
+           "run's own summary code); residuals of the measured position over each run's "
+           "residual window (the paper's 8–10 s for a 10 s run, else its last 2 s once "
+           "settled: docs/paper, `metrics.residual_window`).", "",
            "## Metrics", "",
-           "| recording | kind | controller | cycles | "
+           "| recording | kind | controller | cycles | status | residual window | "
            + " | ".join(h for _, h in COLUMNS) + " |",
-           "|---|---|---|---|" + "---|" * len(COLUMNS)]
+           "|---|---|---|---|---|---|" + "---|" * len(COLUMNS)]
     for s in scores:
         m = s["metrics"] or {}
+        status = "**FAULTED** (not in the mean)" if s.get("fault") else "complete"
         out.append(f"| {_label(s)} | {s['kind']} | {s['run'].get('controller', '?')} | "
-                   f"{s['cycles']} | " + " | ".join(_f(m.get(k)) for k, _ in COLUMNS) + " |")
-    if len(scores) > 1:
-        out.append("| **mean ± std** | | | | " + " | ".join(
+                   f"{s['cycles']} | {status} | {_window(m)} | "
+                   + " | ".join(_f(m.get(k)) for k, _ in COLUMNS) + " |")
+    if len(scores) > 1 and kept:
+        out.append(f"| **mean ± std** ({len(kept)} complete) | | | | | | " + " | ".join(
             f"{_f((agg.get(k) or {}).get('mean'))} ± {_f((agg.get(k) or {}).get('std'), '.2g')}"
             for k, _ in COLUMNS) + " |")
+    faulted = [s for s in scores if s.get("fault")]
+    if faulted:
+        out += ["", "Faulted, flagged and left out of the mean and the residual figure:", ""]
+        out += [f"- **{_label(s)}**: {s['fault']}" for s in faulted]
+    for d in differences(scores):
+        out += ["", f"## Differences: {d['b']} against {d['a']}", "",
+                f"| metric | {d['a']} (A) | {d['b']} (B) | B − A | (B − A) / abs(A) |",
+                "|---|---|---|---|---|"]
+        for k, h in COLUMNS:
+            v = d["metrics"][k]
+            rel = v["rel"]
+            out.append(f"| {h} | {_f(v['a'])} | {_f(v['b'])} | {_f(v['diff'], '+.4g')} | "
+                       f"{'—' if rel is None else f'{rel * 100:+.1f} %'} |")
     timed = [s for s in scores if s["timing"] is not None]
     if timed:
         out += ["", "## Timing", "",

@@ -11,7 +11,13 @@ import numpy as np
 
 from maglev_hil.config import ConfigError, PlantConfig, load_plant, load_rig_plant
 from maglev_hil.metrics import compute_metrics, record_metrics
-from maglev_hil.plant import DEFAULT_SUBSTEPS, PlantParams, coil_force, rig_coil_force
+from maglev_hil.plant import (
+    DEFAULT_SUBSTEPS,
+    PlantParams,
+    coil_force,
+    hold_input,
+    rig_coil_force,
+)
 from maglev_hil.records import FLAG_FINAL
 from maglev_hil.telemetry.meta import ConfigTexts
 from maglev_hil.telemetry.reader import Recording, RecordingError
@@ -72,7 +78,9 @@ def timing_of(rec: Recording) -> dict[str, Any] | None:
 
 
 def score(rec: Recording) -> dict[str, Any]:
-    """{"file", "kind", "cycles", "metrics", "timing", "run"} of one recording."""
+    """{"file", "kind", "cycles", "metrics", "timing", "run", "fault"} of one recording
+    (and, for the report's figures, "_hold_v": the plant's hold input, "_noise_m": the
+    sensor's noise σ)."""
     pc = plant_of(rec)
     run = rec.run
     metrics: dict[str, Any] | None  # None: no cycle used a sample (`record_metrics`)
@@ -85,5 +93,24 @@ def score(rec: Recording) -> dict[str, Any]:
         metrics = record_metrics(rec.rows, pc.params, pc.x0[0], float(run["period_s"]))
         timing = timing_of(rec)
     cycles = int(np.count_nonzero((rec.rows["flags"] & FLAG_FINAL) == 0))  # final: no cycle
+    noise = run.get("noise_std_m", getattr(pc, "noise_std_m", None))
     return {"file": str(rec.path), "kind": rec.kind, "cycles": cycles, "metrics": metrics,
-            "timing": timing, "run": run}
+            "timing": timing, "run": run, "fault": fault_of(rec),
+            "_hold_v": hold_input(pc.params), "_noise_m": noise}
+
+
+def fault_of(rec: Recording) -> str | None:
+    """Why the run did not complete (one line), or None: a safety fault (the summary's fault
+    line, or the record's first faulted cycle) or a simulation that diverged. Such a run is
+    flagged and kept out of means (`metrics`, `report`)."""
+    line = rec.summary.get("fault_line")
+    if isinstance(line, str) and line:
+        return line
+    hit = np.flatnonzero(rec.rows["fault"] != 0)
+    if hit.size:
+        r = rec.rows[hit[0]]
+        return f"safety fault (kind {int(r['fault'])}) at cycle {int(r['cycle'])}"
+    if rec.summary.get("diverged"):
+        at = rec.summary.get("diverged_at_s")
+        return "diverged" + (f" at t = {at:.4g} s" if isinstance(at, float) else "")
+    return None
