@@ -191,10 +191,10 @@ def test_report_replaces_only_its_own_files_and_removes_its_stale_ones(tmp_path,
     p = run(["report", str(sim), "--out", str(out)])  # no timing: timing.png is stale
     assert p.returncode == exitcodes.OK, p.stderr
     assert sorted(os.listdir(out)) == ["input.png", "notes.txt", "position.png",
-                                       "position_zoom.png", "report.md"]
+                                       "report.md", "residual.png", "xy.png"]
     assert (out / "notes.txt").read_text() == "mine"
     assert (out / "report.md").read_text().splitlines()[-1] == (
-        "<!-- maglev-hil report files: report.md position.png input.png position_zoom.png -->")
+        "<!-- maglev-hil report files: report.md position.png input.png residual.png xy.png -->")
 
 
 def test_report_refuses_a_directory_that_is_not_a_report(tmp_path, recordings):

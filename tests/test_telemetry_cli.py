@@ -576,11 +576,12 @@ def test_report_writes_figures_and_a_markdown_summary(tmp_path: Path, free_run_6
     p = run(["report", str(free_run_60s[1]), str(sim), "--out", str(out)])
     assert p.returncode == 0, p.stderr
     pngs = sorted(x.name for x in out.glob("*.png"))
-    assert pngs == ["input.png", "position.png", "position_zoom.png", "timing.png"]
+    assert pngs == ["input.png", "position.png", "residual.png", "timing.png", "xy.png"]
     for x in out.glob("*.png"):
         assert x.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     md = (out / "report.md").read_text()
-    assert f"| run | run | {DEFAULT_NAME} | 60000 |" in md
+    assert f"| run | run | {DEFAULT_NAME} | 60000 | complete |" in md
+    assert "## Differences: sim against run" in md
     assert "| sim | simulate |" in md and "mean ± std" in md and "](timing.png)" in md
     again = tmp_path / "again"
     run(["report", str(free_run_60s[1]), str(sim), "--out", str(again)])

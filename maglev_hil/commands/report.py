@@ -13,11 +13,14 @@ from maglev_hil.commands.metrics import complete_metrics, load_scores
 from maglev_hil.deps import pyplot
 from maglev_hil.files import remove_owned, write_text
 
-DESCRIPTION = ("Write figures and a Markdown report of recordings. PNG figures in the "
-               "style of the paper's (position, input with a zoom "
-               "past the initial spike, the converged part, the loop's timing histogram) and "
-               "report.md (metrics per recording, their mean and spread, timing, how each "
-               "recording was made) for one or more recordings.")
+DESCRIPTION = ("Write figures and a Markdown report of recordings, several overlaid in "
+               "distinct colours: position and input (fault and deadline-miss markers, the "
+               "hold input), the converged window with its mean, ±σ and the sensor noise and "
+               "the residual's PSD, x1 against u, the loop's timing against 1 ms; report.md "
+               "with the metrics per recording, their mean and spread over the completed "
+               "runs (a faulted run is flagged and left out), each recording's differences "
+               "against the first, the timing and how each recording was made. "
+               "docs/telemetry.md describes each figure.")
 EXIT_STATUSES = (exitcodes.OK, exitcodes.BAD_INPUT)
 
 

@@ -173,10 +173,15 @@ def _in_window(r: Run) -> np.ndarray:
     return (r.t >= r.window[0]) & (r.t <= r.window[1])
 
 
+def _in(r: Run) -> str:
+    return "" if r.window is None else f"{r.window[0]:.3g}–{r.window[1]:.3g} s"
+
+
 def _residual(plt: Any, rs: list[Run], path: Path) -> Path:
     """(a) the measured x1 over each run's residual window: mean, ±σ, the sensor's noise;
-    (b) the residual's PSD (Welch) against the white noise floor of that σ."""
-    from scipy.signal import welch
+    (b) the residual's PSD (Welch's, matplotlib's: scipy.signal costs 1.7 s to import)
+    against the white noise floor of that σ."""
+    from matplotlib import mlab
 
     fig, (a, b) = plt.subplots(2, 1, figsize=(8.4, 6.4))
     shown = [r for r in rs if r.window is not None and not r.flagged]
@@ -190,11 +195,13 @@ def _residual(plt: Any, rs: list[Run], path: Path) -> Path:
         mu, sd = float(np.mean(y)), float(np.std(y))
         spread.append(abs(mu) + 4.0 * sd)
         a.plot(r.t[m], r.y[m] * 1e6, lw=0.5, alpha=0.55, color=r.colour,
-               label=f"{r.label}: measured, {r.window[0]:.3g}–{r.window[1]:.3g} s")
+               label=f"{r.label}: measured, {_in(r)}")
         a.axhline(mu, color=r.colour, lw=1.2, label=f"{r.label}: mean {mu:+.3g} µm")
         a.axhspan(mu - sd, mu + sd, color=r.colour, alpha=0.15, lw=0,
                   label=f"{r.label}: ±σ = {sd:.3g} µm")
-        f, pxx = welch(y - mu, fs=1.0 / r.period_s, nperseg=min(256, y.size))
+        seg = min(256, y.size)
+        pxx, f = (np.asarray(v) for v in mlab.psd(y - mu, NFFT=seg, Fs=1.0 / r.period_s,
+                                                   noverlap=seg // 2))
         b.loglog(f[1:], pxx[1:], lw=1.0, color=r.colour, label=r.label)
     noises = sorted({r.noise_m for r in shown if r.noise_m})
     for n in noises:
@@ -242,7 +249,7 @@ def _xy(plt: Any, rs: list[Run], path: Path) -> Path:
         if r.window is not None and not r.flagged:
             w = _in_window(r)
             b.plot(r.u[w] * 1e3, r.y[w] * 1e6, ".", ms=1.5, alpha=0.5, color=r.colour,
-                   label=f"{r.label}, {r.window[0]:.3g}–{r.window[1]:.3g} s")
+                   label=f"{r.label}, {_in(r)}")
     for ax in (a, b):
         for h in holds:
             ax.axvline(h * 1e3, color="0.2", ls="--", lw=0.9, label=f"hold input {h * 1e3:.4g} mV")
