@@ -13,8 +13,8 @@ from maglev_hil.commands.metrics import complete_metrics, load_scores
 from maglev_hil.deps import pyplot
 from maglev_hil.files import remove_owned, write_text
 
-DESCRIPTION = ("Write figures and a Markdown report of recordings, several overlaid in "
-               "distinct colours: position and input (fault and deadline-miss markers, the "
+DESCRIPTION = ("Write figures and a Markdown report of recordings. Several are overlaid "
+               "in distinct colours: position and input (fault and deadline-miss markers, the "
                "hold input), the converged window with its mean, ±σ and the sensor noise and "
                "the residual's PSD, x1 against u, the loop's timing against 1 ms; report.md "
                "with the metrics per recording, their mean and spread over the completed "
