@@ -106,12 +106,17 @@ class StreamDecoder:
         self._overlong = False
         self.counters.reset()
 
-    def _refuse(self, err: DecodeError) -> None:
+    def refuse(self, err: DecodeError) -> None:
+        """Count a refused frame (also for a receiver's own fast path)."""
         self.errors[err.reason] += 1
         self.last_error = err
 
-    def _frame(self, frame: bytes, overlong: bool, t_ns: int) -> Message | None:
-        """One delimited chunk (at most one message out, errors counted)."""
+    _refuse = refuse
+
+    def frame(self, frame: bytes, overlong: bool, t_ns: int) -> Message | None:
+        """One delimited chunk (at most one message out, errors counted), for a receiver
+        that delimits the stream itself; ``overlong``: the chunk is the last COBS_LEN bytes
+        of a longer one."""
         try:
             msg = decode_serial_frame(frame, self.session)
         except DecodeError as exc:
@@ -145,7 +150,7 @@ class StreamDecoder:
                 chunk = chunk[-COBS_LEN:]
                 overlong = True
             if chunk or overlong:
-                msg = self._frame(chunk, overlong, t_ns)
+                msg = self.frame(chunk, overlong, t_ns)
                 if msg is not None:
                     out.append(msg)
             overlong = False

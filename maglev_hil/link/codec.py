@@ -70,6 +70,7 @@ from firmware_protocol import (
     new_host_tag,
     reading_of,
 )
+from maglev_hil.link.serial_rx import CommandFrame
 
 __all__ = [
     "HOST_RECEIVES", "PROTOCOL_MAJOR", "PROTOCOL_MINOR", "RIG_RECEIVES", "ArmRefusedError",
@@ -189,18 +190,34 @@ class HostCodec:
         return CoilCommand(c, answers_seq & 0xFF, volts_to_wire(upper_v),
                            volts_to_wire(lower_v), True)
 
+    def coil_frame(self, out: CommandFrame, answers_seq: int, upper_v: float, lower_v: float,
+                   enable: bool) -> bytearray:
+        """The next CoilCommand's serial frame encoded into `out` (what `coil_command` and
+        `SerialFraming.encode` with the session make, without a message or new bytes)."""
+        c = self._counter = (self._counter + 1) & 0xF
+        if not enable:
+            return out.encode(c, answers_seq & 0xFF, 0, 0, self.session)
+        return out.encode(c | 0x10, answers_seq & 0xFF, volts_to_wire(upper_v),
+                          volts_to_wire(lower_v), self.session)
+
     @staticmethod
-    def sample(frame: SensorFrame) -> tuple[int, int, float, float, int]:
-        """(seq mod 256, raw timestamp, x1 [m], lower x1 [m], status bits) of a frame; an
-        upper reading out of range becomes +-BEYOND_M with its valid bit set."""
-        status = frame.status
-        x1 = decode_position(frame.upper_pos)
+    def readings(upper_pos: int, lower_pos: int, status: int) -> tuple[float, float, int]:
+        """(x1 [m], lower x1 [m], status bits) of a frame's fields; an upper reading out of
+        range becomes +-BEYOND_M with its valid bit set."""
+        x1 = decode_position(upper_pos)
         if not status & _UPPER_VALID:
-            r = reading_of(frame.upper_pos, False)
+            r = reading_of(upper_pos, False)
             if r is _ABOVE or r is _BELOW:
                 x1 = BEYOND_M if r is _ABOVE else -BEYOND_M
                 status |= _UPPER_VALID
-        x1b = decode_position(frame.lower_pos) if status & _LOWER_VALID else math.nan
+        x1b = decode_position(lower_pos) if status & _LOWER_VALID else math.nan
+        return x1, x1b, status
+
+    @staticmethod
+    def sample(frame: SensorFrame) -> tuple[int, int, float, float, int]:
+        """(seq mod 256, raw timestamp, x1 [m], lower x1 [m], status bits) of a frame
+        (`readings`)."""
+        x1, x1b, status = HostCodec.readings(frame.upper_pos, frame.lower_pos, frame.status)
         return frame.seq, frame.timestamp_us, x1, x1b, status
 
     @staticmethod

@@ -189,7 +189,7 @@ class CanTransport(WireTransport):
         except (can.CanError, OSError, ValueError) as exc:
             raise LinkLostError(f"{self.where}: send failed: {_why(exc)}") from None
 
-    def _link_poll(self, timeout_s: float) -> list[Message]:
+    def _link_poll(self, timeout_s: float) -> int:
         bus = self.bus
         if bus is None:
             raise LinkLostError(f"{self.where}: the bus is closed")
@@ -222,7 +222,11 @@ class CanTransport(WireTransport):
                         break
         except (can.CanError, OSError) as exc:
             raise LinkLostError(f"{self.where}: receive failed: {_why(exc)}") from None
-        return out
+        if out:  # python-can's Message and the decoder's objects: per frame, theirs
+            now = time.monotonic_ns()
+            for m in out:
+                self._dispatch(m, now)
+        return len(out)
 
     def _take(self, recv: Any, timeout: float, dec: Any, out: list[Message]) -> bool:
         """One frame from the bus into `out` (if it decodes; a refused one is shown to the

@@ -30,6 +30,7 @@ import serial
 from maglev_hil.argtypes import bounded_int
 from maglev_hil.link.codec import Message, SerialFraming
 from maglev_hil.link.opening import open_failure
+from maglev_hil.link.serial_rx import READ_MAX, CommandFrame, SerialReader
 from maglev_hil.transport.base import LinkLostError, TransportOpenError, TransportOptions
 from maglev_hil.transport.wire import WireTransport, driver_bounds
 
@@ -39,7 +40,6 @@ _POLL_S = 50e-6
 #: Waits up to this long (the loop's read phase, half a period at 1 kHz) poll the port
 #: instead of sleeping in select: the frame is taken the moment it lands.
 SPIN_S = 0.6e-3
-_READ_MAX = 4096
 
 
 class SerialTransport(WireTransport):
@@ -59,6 +59,8 @@ class SerialTransport(WireTransport):
         self.low_latency = "not tried"
         self._fd: int | None = None
         self._encode = SerialFraming.encode
+        self._reader: SerialReader | None = None
+        self._command = CommandFrame()
         self._write_timeout = max(0.010, 10 * period_s)
         self._posix = False
 
@@ -97,7 +99,9 @@ class SerialTransport(WireTransport):
 
     # -- the link ---------------------------------------------------------------------------
     def _new_decoder(self) -> Any:
-        return SerialFraming.decoder()
+        dec = SerialFraming.decoder()
+        self._reader = SerialReader(dec, self._on_sensor, self._dispatch)
+        return dec
 
     def _link_open(self) -> None:
         try:
@@ -131,7 +135,16 @@ class SerialTransport(WireTransport):
         port = self.port
         if port is None:
             raise LinkLostError(f"{self.where}: port is closed")
-        data = self._encode(msg, self.codec.session)
+        self._put(self._encode(msg, self.codec.session))
+
+    def _link_command(self, answers_seq: int, upper_v: float, lower_v: float,
+                      enable: bool) -> None:
+        if self.port is None:
+            raise LinkLostError(f"{self.where}: port is closed")
+        self._put(self.codec.coil_frame(self._command, answers_seq, upper_v, lower_v, enable))
+
+    def _put(self, data: bytes | bytearray) -> None:
+        port = self.port
         try:
             if self._posix and self._fd is not None:
                 self._write_fd(self._fd, data)
@@ -142,7 +155,7 @@ class SerialTransport(WireTransport):
         if n is not None and n != len(data):
             raise LinkLostError(f"{self.where}: write cut short ({n} of {len(data)} bytes)")
 
-    def _write_fd(self, fd: int, data: bytes) -> None:
+    def _write_fd(self, fd: int, data: bytes | bytearray) -> None:
         """All of data, waiting for room at most the write timeout (a stall while writing
         is not a lost link; a port that takes nothing for that long is)."""
         try:
@@ -163,48 +176,53 @@ class SerialTransport(WireTransport):
             except BlockingIOError:
                 continue
 
-    def _link_poll(self, timeout_s: float) -> list[Message]:
-        data = self._read(timeout_s)
-        return self._decoder.feed(data, time.monotonic_ns()) if data else []
+    def _link_poll(self, timeout_s: float) -> int:
+        reader = self._reader
+        assert reader is not None  # made with the decoder, before the port opens
+        n = self._read(reader, timeout_s)
+        return reader.scan(n, time.monotonic_ns()) if n else 0
 
-    def _spin(self, fd: int, timeout_s: float) -> bytes:
+    def _take(self, reader: SerialReader, fd: int) -> int:
+        """Read what the descriptor holds into the reader's buffer (readable: something is
+        there, or the other end is gone)."""
+        n = reader.read_fd(fd)
+        if not n:
+            raise LinkLostError(f"{self.where}: the port hung up (rig gone?)")
+        return n
+
+    def _spin(self, reader: SerialReader, fd: int, timeout_s: float) -> int:
         """Poll the descriptor until something comes or timeout_s is over: a short wait (the
         loop's read phase) is not worth a sleep and the wake-up after it."""
         end = time.monotonic_ns() + int(timeout_s * 1e9)
-        poll, clock, fds = select.select, time.monotonic_ns, (fd,)
-        while not poll(fds, (), (), 0.0)[0]:  # (a tty read can return b"" for "nothing")
+        poll, clock, fds, none = select.select, time.monotonic_ns, (fd,), ()
+        while not poll(fds, none, none, 0.0)[0]:  # (a tty read can return b"" for "nothing")
             if clock() >= end:
-                return b""
-        data = os.read(fd, _READ_MAX)
-        if not data:  # readable, and nothing: the other end is gone
-            raise LinkLostError(f"{self.where}: the port hung up (rig gone?)")
-        return data
+                return 0
+        return self._take(reader, fd)
 
-    def _read(self, timeout_s: float) -> bytes:
-        """What arrives within timeout_s (at once if something is queued)."""
+    def _read(self, reader: SerialReader, timeout_s: float) -> int:
+        """Bytes arrived within timeout_s (at once if something is queued), put into the
+        reader's buffer; how many."""
         fd, port = self._fd, self.port
         if port is None:
             raise LinkLostError(f"{self.where}: port is closed")
         try:
             if fd is not None and self._posix and 0.0 < timeout_s <= SPIN_S:
-                return self._spin(fd, timeout_s)
+                return self._spin(reader, fd, timeout_s)
             if fd is not None:
                 if not select.select((fd,), (), (), max(0.0, timeout_s))[0]:
-                    return b""
+                    return 0
                 if self._posix:
-                    data = os.read(fd, _READ_MAX)
-                    if not data:
-                        raise LinkLostError(f"{self.where}: the port hung up (rig gone?)")
-                    return data
-                return port.read(_READ_MAX)
+                    return self._take(reader, fd)
+                return reader.put(port.read(READ_MAX))
             end = time.monotonic() + timeout_s
             while True:
-                data = port.read(_READ_MAX)
+                data = port.read(READ_MAX)
                 if data or time.monotonic() >= end:
-                    return data
+                    return reader.put(data)
                 time.sleep(_POLL_S)
         except BlockingIOError:
-            return b""
+            return 0
         except (serial.SerialException, OSError) as exc:
             raise self._lost("read", exc) from None
 

@@ -81,11 +81,10 @@ from maglev_hil.link.codec import (
 from maglev_hil.link.status import STATE_ARMED as _ARMED
 from maglev_hil.link.status import STATE_FAULTED as _FAULTED
 from maglev_hil.link.status import STATE_IDLE as _IDLE
-from maglev_hil.link.status import STATUS_FAULTED, STATUS_UPPER_VALID, bits_of_state
+from maglev_hil.link.status import bits_of_state
 from maglev_hil.link.watchdog import watchdog_ms_for
 from maglev_hil.transport.base import (
     DriveCommand,
-    LinkLostError,
     RigInfo,
     SensorSample,
     Transport,
@@ -94,6 +93,9 @@ from maglev_hil.transport.base import (
     rig_summary,
 )
 from maglev_hil.transport.plausibility import Bounds, FrameChecks, period_error
+from maglev_hil.transport.receiver import ImplausibleLinkError, Receiver
+
+__all__ = ["ImplausibleLinkError", "WireTransport", "driver_bounds"]
 
 #: SPEC §5, host: a Control request is retried after 20 ms without a reply, 3 tries in all.
 CONTROL_TIMEOUT_S = 0.020
@@ -108,9 +110,6 @@ PHASE_MARGIN_NS = 20_000
 PAGES_WAIT_S = 10 * STATUS_PERIOD_MS * 1e-3
 #: The Status pages arm reads: 3 (the watchdog in force), 5 (limits).
 _WATCHDOG_PAGE, _LIMITS_PAGE = 3, 5
-_LATE_WINDOW = 200  # frames per window of the best-latency estimate (two windows kept)
-_REBASE_FRAMES = 3  # frames in a row this late: the latency itself changed
-_FAR = 1 << 62
 _SENSOR, _REPLY, _STATUS = (int(MsgType.SENSOR_FRAME), int(MsgType.CONTROL_REPLY),
                             int(MsgType.STATUS))
 
@@ -126,11 +125,6 @@ def driver_bounds(plant: Any) -> tuple[float, float] | None:
 
 class _ArmedByAnother(TransportError):
     """Arm refused because another host's session runs (no Disarm follows: it is theirs)."""
-
-
-class ImplausibleLinkError(LinkLostError):
-    """The rig's frames break a plausibility rule (`transport.plausibility`), or it
-    restarted (a new boot epoch): the run ends as a lost link, exit status 4."""
 
 
 class WireTransport(Transport):
@@ -169,29 +163,20 @@ class WireTransport(Transport):
         self.rig_status: dict[str, Any] = {}  # the latest Status pages' fields
         self.run_watchdog_ms: int | None = None  # what SetWatchdog's reply put in force
         self.status_pages = 0
-        self._checks = FrameChecks(period_s, Bounds.of_plant(plant), BEYOND_M)
+        #: the link's one receiver: unwrapping, latency, checks, counts, the reused sample
+        self.rx = Receiver(period_s, FrameChecks(period_s, Bounds.of_plant(plant), BEYOND_M),
+                           self.stats)
         self._decoder: Any = None
         self._reset_link()
 
     def _reset_link(self) -> None:
-        self._clock = self.codec.clock(self.period_s)
-        self._fresh: SensorSample | None = None  # newest frame not yet delivered
-        self._status_bits = 0  # status bits of the newest frame
+        self.rx.reset()
         self._replies: list[ControlReply] = []
         self._awaiting = False  # a Control request waits for its reply
         self._seen_errors: Counter[Reason] = Counter()
+        self._seen_last: Any = None  # the decoder's last refusal counted
         self._boot_epoch: int | None = None
-        self._t_origin_us: int | None = None
-        self._fresh_arrival_ns = 0  # when the newest undelivered frame landed (estimate)
-        self._running = False  # armed (or, in a dry run, reading): the run's counts apply
-        self._lost0 = 0
-        self._best_offset = _FAR  # min(rx - rig time) over this window and the last
-        self._window_best = _FAR
-        self._window_n = 0
-        self._behind = 0  # frames in a row that landed later than the best latency predicts
-        self._behind_rx = 0  # (each received on its own, not in one burst after a host stall)
         self._page_n = [0] * 16  # Status pages received, by page (freshness marks)
-        self._collected: list[tuple[int, int]] | None = None  # (seq, rig us) while arming
 
     @staticmethod
     def add_wire_arguments(group: Any) -> None:
@@ -233,10 +218,16 @@ class WireTransport(Transport):
         is gone."""
 
     @abstractmethod
-    def _link_poll(self, timeout_s: float) -> list[Message]:
-        """The messages decoded from what arrives within timeout_s (0: what is there now;
-        returns as soon as something came); refusals counted in `self._decoder.errors`;
-        LinkLostError if the link is gone."""
+    def _link_poll(self, timeout_s: float) -> int:
+        """Decode what arrives within timeout_s (0: what is there now; returns as soon as
+        something came), each message handed to `_dispatch` (or a SensorFrame's fields
+        straight to `_on_sensor`); the number of messages. Refusals counted in
+        `self._decoder.errors` (and `last_error`); LinkLostError if the link is gone."""
+
+    def _link_command(self, answers_seq: int, upper_v: float, lower_v: float,
+                      enable: bool) -> None:
+        """Send the next CoilCommand (a backend may encode it in place)."""
+        self._link_send(self.codec.coil_command(answers_seq, upper_v, lower_v, enable))
 
     @abstractmethod
     def _new_decoder(self) -> Any:
@@ -327,15 +318,16 @@ class WireTransport(Transport):
                                  f"not the {asked} ms asked for; not arming")
         self.run_watchdog_ms = wd.value  # the session's (the rig's default after)
         mark = list(self._page_n)
-        self._collected = []
+        receiver = self.rx
+        receiver.collected = collected = []
         try:
             end = time.monotonic_ns() + int(PAGES_WAIT_S * 1e9)
             while not (self._fresh_pages(mark, (_WATCHDOG_PAGE, _LIMITS_PAGE))
-                       and len(self._collected) >= PHASE_FRAMES):
+                       and len(collected) >= PHASE_FRAMES):
                 self._next_frame(end, self._no_pages(mark, "SetWatchdog"))
-            frames = self._collected
+            frames = collected
         finally:
-            self._collected = None
+            receiver.collected = None
         self._check_promises("after SetWatchdog")
         if (why := period_error(frames, self.period_s)) is not None:
             raise TransportError(f"{self.where}: {why}; not arming")
@@ -399,7 +391,7 @@ class WireTransport(Transport):
         the checks of a Status round sent after the Arm."""
         wait_s = max(timeout_s, ARMED_FRAME_WAIT_S)
         end = time.monotonic_ns() + int(wait_s * 1e9)
-        self._fresh = None
+        self.rx.pending = False
         while True:  # the first armed frame
             f = self._next_frame(end, f"the rig answered Arm but sent no armed frame within "
                                       f"{wait_s:g} s")
@@ -412,15 +404,15 @@ class WireTransport(Transport):
         self._start_counting()
 
     def _next_frame(self, end_ns: int, why: str) -> SensorSample:
-        """The next frame received by end_ns (consumed); TransportError(why) if none."""
+        """The next frame received by end_ns (consumed: the receiver's sample, valid until
+        the next pump); TransportError(why) if none."""
         while True:
             now = time.monotonic_ns()
             if now >= end_ns:
                 raise TransportError(f"{self.where}: {why}")
             self._pump((end_ns - now) * 1e-9)
-            f = self._fresh
+            f = self.rx.take()
             if f is not None:
-                self._fresh = None
                 return f
 
     def _lock_phase(self, first: SensorSample, mark: list[int]) -> None:
@@ -434,10 +426,10 @@ class WireTransport(Transport):
         `select`, bounded by half a period) for the frame and answers it the moment it
         lands; a rig that is late by up to half a period still makes its cycle."""
         period = self.period_ns
-        codec, send = self.codec, self._link_send
-        send(codec.coil_command(first.seq, 0.0, 0.0, False))
+        command, receiver = self._link_command, self.rx
+        command(first.seq, 0.0, 0.0, False)
         rx = [first.rx_ns]
-        self._collected = []
+        receiver.collected = []
         pages = (_WATCHDOG_PAGE, _LIMITS_PAGE)
         end = time.monotonic_ns() + int(PAGES_WAIT_S * 1e9)
         try:
@@ -446,7 +438,7 @@ class WireTransport(Transport):
                     raise TransportError(f"{self.where}: {self._no_pages(mark, 'Arm')}")
                 f = self._next_frame(time.monotonic_ns() + max(3 * period, 50_000_000),
                                      "the rig went silent right after Arm")
-                send(codec.coil_command(f.seq, 0.0, 0.0, False))
+                command(f.seq, 0.0, 0.0, False)
                 if f.faulted:
                     raise TransportError(f"{self.where}: the rig faulted right after Arm: "
                                          f"{rig_faults.describe(self.rig_faults)}")
@@ -454,9 +446,9 @@ class WireTransport(Transport):
                     raise TransportError(f"{self.where}: the rig dropped ARMED right after "
                                          f"Arm (status 0x{f.status:x})")
                 rx.append(f.rx_ns)
-            frames = self._collected
+            frames = receiver.collected
         finally:
-            self._collected = None
+            receiver.collected = None
         self._check_promises("after Arm")
         if (why := period_error(frames, self.period_s)) is not None:
             raise TransportError(f"{self.where}: {why}; not arming")
@@ -505,46 +497,37 @@ class WireTransport(Transport):
 
     def _start_counting(self) -> None:
         """From here on the run's link counts apply (what queued before it is not late)."""
-        if not self._running:
-            self._running = True
-            self._lost0 = self._clock.lost
-            self._checks.reset()
+        self.rx.start_counting()
 
     def _read_internal(self, deadline_ns: int, now_ns: int) -> SensorSample | None:
-        if not self._running:  # a dry run: no arm; what queued before the first read is
+        rx = self.rx
+        if not rx.running:  # a dry run: no arm; what queued before the first read is
             self._drain()  # drained, not counted, and the counts start here
-            self._fresh = None
-            self._start_counting()
+            rx.pending = False
+            rx.start_counting()
         self._pump(0.0)
-        old = self._fresh
-        now = now_ns or time.monotonic_ns()
-        if old is not None and now - self._fresh_arrival_ns > self.period_ns // 2:
+        clock, pump = time.monotonic_ns, self._pump
+        now = now_ns or clock()
+        if rx.pending and now - rx.arrival_ns > self.period_ns // 2:
             # received more than half a period before this cycle's wake-up: the rig's next
             # frame is due before the deadline, so this cycle waits for it (and takes the
             # old one only if it does not come). The loop wakes just before the frames
             # arrive; without this it would answer each frame one period late.
-            while self._fresh is old:
-                rem = deadline_ns - time.monotonic_ns()
+            old = rx.frames
+            while rx.frames == old:
+                rem = deadline_ns - clock()
                 if rem <= 0:
                     break
-                self._pump(rem * 1e-9)
-        while self._fresh is None:
-            rem = deadline_ns - time.monotonic_ns()
+                pump(rem * 1e-9)
+        while not rx.pending:
+            rem = deadline_ns - clock()
             if rem <= 0:
                 break
-            self._pump(rem * 1e-9)
-        f = self._fresh
-        if f is None:
-            return None
-        self._fresh = None
-        if self._t_origin_us is None:  # rig time 0: the first sample the loop reads
-            self._t_origin_us = f.rig_time_us
-        f.rig_time_us -= self._t_origin_us
-        return f
+            pump(rem * 1e-9)
+        return rx.deliver()  # rig time 0: the first sample the loop reads
 
     def _write(self, cmd: DriveCommand) -> None:
-        self._link_send(self.codec.coil_command(cmd.seq, cmd.upper_v, cmd.lower_v,
-                                                cmd.enable))
+        self._link_command(cmd.seq, cmd.upper_v, cmd.lower_v, cmd.enable)
 
     def _carried(self, upper_v: float) -> float:
         """The voltage as the CoilCommand carries it: the codec's own encoding, read back."""
@@ -584,24 +567,32 @@ class WireTransport(Transport):
     def _pump(self, timeout_s: float) -> int:
         """Take what arrives within timeout_s (returns once something came) and dispatch it;
         the number of messages."""
-        msgs = self._link_poll(timeout_s)
-        errors = self._decoder.errors
-        if errors != self._seen_errors:
-            self._count_errors(errors)
-        if not msgs:
-            return 0
-        now = time.monotonic_ns()
-        for m in msgs:
-            t = m.MSG_TYPE
-            if t == _SENSOR:
-                self._on_frame(m, now)  # type: ignore[arg-type]
-            elif t == _REPLY:
-                if self._awaiting:
-                    self._replies.append(m)  # type: ignore[arg-type]
-                self.rig_state, self.rig_faults = m.state, m.faults  # type: ignore[union-attr]
-            elif t == _STATUS:
-                self._on_status(m)
-        return len(msgs)
+        n = self._link_poll(timeout_s)
+        dec = self._decoder
+        if dec.last_error is not self._seen_last:  # a refusal since the last pump
+            self._seen_last = dec.last_error
+            self._count_errors(dec.errors)
+        return n
+
+    def _dispatch(self, m: Message, now: int) -> None:
+        """One decoded message, received at now."""
+        t = m.MSG_TYPE
+        if t == _SENSOR:
+            self._on_frame(m, now)  # type: ignore[arg-type]
+        elif t == _REPLY:
+            if self._awaiting:
+                self._replies.append(m)  # type: ignore[arg-type]
+            self.rig_state, self.rig_faults = m.state, m.faults  # type: ignore[union-attr]
+        elif t == _STATUS:
+            self._on_status(m)
+
+    def _on_sensor(self, seq8: int, ts: int, upper_pos: int, lower_pos: int, status: int,
+                   rx_ns: int) -> None:
+        """A SensorFrame's fields (the serial path decodes them without a message)."""
+        try:
+            self.rx.frame(seq8, ts, upper_pos, lower_pos, status, rx_ns, self.rig_faults)
+        except ImplausibleLinkError as exc:
+            raise ImplausibleLinkError(f"{self.where}: {exc}") from None
 
     def _count_errors(self, errors: Counter[Reason]) -> None:
         st, seen = self.stats, self._seen_errors
@@ -633,51 +624,8 @@ class WireTransport(Transport):
         self._page_n[getattr(page, "PAGE", 15) & 15] += 1
 
     def _on_frame(self, frame: SensorFrame, rx_ns: int) -> None:
-        seq8, ts, x1, x1b, status = self.codec.sample(frame)
-        r = self._clock.feed(seq8, ts, rx_ns)
-        if r is None:  # not newer than the newest frame: reordered or delayed
-            self.stats.stale_frames += 1
-            return
-        seq, t_us = r
-        self._status_bits = status
-        st = self.stats
-        # the link's best latency (rx - rig time) over this window of frames and the last
-        offset = rx_ns - t_us * 1000
-        if offset < self._window_best:
-            self._window_best = offset
-        self._window_n += 1
-        if self._window_n >= _LATE_WINDOW:
-            self._best_offset, self._window_best, self._window_n = self._window_best, _FAR, 0
-        best = self._best_offset if self._best_offset < self._window_best else self._window_best
-        if offset - best > self.period_ns // 2:
-            if rx_ns - self._behind_rx > self.period_ns // 2:  # not one burst of queued frames
-                self._behind += 1
-            self._behind_rx = rx_ns
-            if self._behind >= _REBASE_FRAMES:
-                # the rig's clock moved against the host's (an emulated rig pauses while its
-                # process stalls; a link got slower): frames land this late from now on, and
-                # an old best would date each one half a period or more before it came
-                self._best_offset = self._window_best = best = offset
-                self._window_n = 0
-        else:
-            self._behind = 0
-        self._fresh_arrival_ns = min(rx_ns, t_us * 1000 + best)  # when it landed
-        if self._collected is not None:
-            self._collected.append((seq, t_us))
-        if not self._running:
-            self._fresh = SensorSample(seq & 0xFFFF, t_us, x1, x1b, status,
-                                       self.rig_faults if status & STATUS_FAULTED else 0, rx_ns)
-            return
-        why = self._checks.feed(seq, t_us, x1, bool(status & STATUS_UPPER_VALID), rx_ns)
-        if why is not None:
-            raise ImplausibleLinkError(f"{self.where}: {why}")
-        st.link_lost_frames = self._clock.lost - self._lost0
-        if offset - best > self.period_ns // 2:  # late: behind what the best latency predicts
-            st.late_frames += 1
-        if self._fresh is not None:
-            st.superseded_frames += 1
-        faults = self.rig_faults if status & STATUS_FAULTED else 0
-        self._fresh = SensorSample(seq & 0xFFFF, t_us, x1, x1b, status, faults, rx_ns)
+        self._on_sensor(frame.seq, frame.timestamp_us, frame.upper_pos, frame.lower_pos,
+                        frame.status, rx_ns)
 
     def rig_report(self) -> dict[str, Any]:
         """The rig as the link reported it: version, state, faults, its Status pages (the
