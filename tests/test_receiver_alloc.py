@@ -17,6 +17,7 @@ sees only what is still allocated. No timing is asserted: the reads wait up to 5
 from __future__ import annotations
 
 import inspect
+import random
 import subprocess
 import sys
 import time
@@ -27,8 +28,9 @@ from pathlib import Path
 
 import pytest
 
-from firmware_protocol import DecodeError, StreamDecoder
+from firmware_protocol import DecodeError, SensorFrame, StatusSummary, StreamDecoder, encode_serial
 from maglev_hil.link import serial_rx
+from maglev_hil.link.serial_rx import SerialReader
 from maglev_hil.transport import make_drive
 from maglev_hil.transport.serial import SerialTransport
 from maglev_hil.transport.wire import WireTransport
@@ -121,3 +123,36 @@ def test_a_thousand_serial_cycles_allocate_nothing(armed: SerialTransport) -> No
     where = "\n".join(f"{n:+d} at {tb.format()[-2:]}" for tb, n in grown.most_common(5) if n)
     assert got > CYCLES // 2, got  # a steady stream, not 1,000 empty reads
     assert blocks == 0, f"{blocks} blocks in {CYCLES} cycles, e.g.\n{where}"
+
+
+def test_the_serial_reader_takes_what_the_stream_decoder_takes() -> None:
+    """The reader's fast path against firmware_protocol's decoder on one noisy stream cut at
+    random places: the same frames out (fields, in order), the same refusals by reason."""
+    rng = random.Random(16)
+    stream = bytearray()
+    for k in range(3000):
+        if k % 97 == 5:
+            stream += bytes(rng.randrange(256) for _ in range(rng.randrange(1, 30)))
+        if k % 50 == 7:
+            stream += encode_serial(StatusSummary(k & 0xF, 1, 0, 3, 0))
+        f = encode_serial(SensorFrame(k & 0xFF, (k * 1000) & 0x3FFF, rng.randrange(-16384, 16384),
+                                      rng.randrange(-16384, 16384), rng.choice((0, 5, 6, 13))))
+        if k % 61 == 3:  # a bit flipped: a CRC (or COBS) refusal
+            f = bytearray(f)
+            f[rng.randrange(1, 10)] ^= 1 << rng.randrange(8)
+        if k % 89 == 11:  # a jump of the alive counter
+            continue
+        stream += f
+    ref = StreamDecoder()
+    expect = ref.feed(bytes(stream), 0)
+    got: list = []
+    reader = SerialReader(StreamDecoder(),
+                          lambda *fields: got.append(SensorFrame(*fields[:5])),
+                          lambda m, t: got.append(m))
+    i = 0
+    while i < len(stream):
+        n = rng.randrange(1, 200)
+        reader.scan(reader.put(bytes(stream[i:i + n])), 0)
+        i += n
+    assert got == expect and len(got) > 2500
+    assert reader.decoder.errors == ref.errors and sum(ref.errors.values()) > 50

@@ -4,6 +4,7 @@ wrong protocol major either way, the link statistics."""
 
 from __future__ import annotations
 
+import copy
 import sys
 import time
 
@@ -56,7 +57,7 @@ def _cycles(t, n: int) -> list:
         now = time.monotonic_ns()
         s = t.read(now + MS // 2, now)
         if s is not None:
-            got.append(s)
+            got.append(copy.copy(s))  # the transport's one sample: the next read refills it
             t.write(make_drive(s.seq, 0.0))
         time.sleep(0.0008)
     return got
@@ -72,11 +73,14 @@ def test_serial_over_pyserial_loop_url_carries_the_mapping():
     try:
         frame = SensorFrame(3, 100, -2500, 0, 0x5)
         t._link_send(frame)  # loop:// hands back what was written
-        assert t._link_poll(0.05) == [frame]
+        assert t._link_poll(0.05) == 1
+        s = t.rx.take()  # the receiver's one sample, filled from the frame's fields
+        assert s is not None and (s.seq, s.rig_time_us, s.status) == (3, 100, 0x5)
+        assert s.x1_m == -2500 * 2e-6 and t.rx.take() is None
         t.codec.session = 42
         cmd = CoilCommand(1, 3, 1000, 0, True)
         t._link_send(cmd)
-        assert t._link_poll(0.05) == []  # a CoilCommand of session 42 fails session 0's CRC
+        assert t._link_poll(0.05) == 0  # a CoilCommand of session 42 fails session 0's CRC
         assert t._decoder.errors.total() == 1
         assert t.low_latency.startswith("not offered")
     finally:
@@ -290,12 +294,12 @@ def _landings(frames: list[tuple[int, int]]) -> tuple[list[int], SerialTransport
     """Feed frames (rig time [us], host receipt [ns]) to a serial transport's frame handler,
     as its decoder would, armed; the landing time it estimates for each."""
     t = SerialTransport("loop://", period_s=1e-3)
-    t._running = True
+    t.rx.running = True
     out = []
     for seq, (t_us, rx_ns) in enumerate(frames):
         t._on_frame(SensorFrame(seq & 0xFF, t_us & 0x3FFF, 0, 0, 0x5), rx_ns)
-        out.append(t._fresh_arrival_ns)
-        t._fresh = None
+        out.append(t.rx.arrival_ns)
+        t.rx.pending = False
     return out, t
 
 

@@ -319,7 +319,8 @@ class WireTransport(Transport):
         self.run_watchdog_ms = wd.value  # the session's (the rig's default after)
         mark = list(self._page_n)
         receiver = self.rx
-        receiver.collected = collected = []
+        collected: list[tuple[int, int]] = []
+        receiver.collected = collected
         try:
             end = time.monotonic_ns() + int(PAGES_WAIT_S * 1e9)
             while not (self._fresh_pages(mark, (_WATCHDOG_PAGE, _LIMITS_PAGE))
