@@ -17,7 +17,7 @@ The cycle, in three phases: read the newest sensor sample (bounded by half a per
 update: validate it (safety), estimate (told the periods since the last sample it estimated
 on: more than one after skipped slots or missing / stale samples, and the voltage the coil
 got: the last command as the link carries it, clamped to the rig's bounds,
-`Transport.applied_voltage`), control, limit (safety);
+`LinkTraits.applied_voltage`), control, limit (safety);
 write the command, then hand the cycle's record to the logging process (`push`: a write into
 shared memory) and store the timing. A sample that is not used (stale) is logged without
 FLAG_FRAME. Only plain floats and preallocated arrays written by index; no disk, no viewer,
@@ -42,7 +42,13 @@ from maglev_hil.metrics import timing_summary
 from maglev_hil.records import FLAG_FINAL, FLAG_FRAME
 from maglev_hil.safety import FaultKind, Supervisor
 from maglev_hil.scheduler import DEFAULT_SPIN_NS, Scheduler
-from maglev_hil.transport.base import SensorSample, Transport, TransportError, make_drive
+from maglev_hil.transport.base import (
+    SensorSample,
+    Transport,
+    TransportClosedError,
+    TransportError,
+    make_drive,
+)
 
 
 class Controller(Protocol):
@@ -151,7 +157,7 @@ class ControlLoop:
         self.stop_reason = ""
         # the state carried from cycle to cycle
         self.u_applied = 0.0  # the voltage the coil holds: what the estimator must be told
-        self._applied = transport.applied_voltage
+        self._applied = transport.traits.applied_voltage
         self.seq = 0  # the newest sample's sequence number (the command answers it)
         self.t_s = 0.0  # the newest sample's rig time
         self.est_slot = -1  # the slot of the last sample the estimator was updated with
@@ -296,8 +302,9 @@ class ControlLoop:
         """Write (and log) the safe command; a dead link here is reported, not raised."""
         sup = self.supervisor
         try:
-            if self.transport.is_open:
-                self.transport.write(make_drive(self.seq, 0.0, False))
+            self.transport.write(make_drive(self.seq, 0.0, False))
+        except TransportClosedError:  # closed already (by a test): nothing to command
+            pass
         except Exception as exc:  # noqa: BLE001 - the link is gone; the rig's watchdog acts
             if sup.fault is None and self.link_error is None:
                 sup.trip(FaultKind.LOOP_ERROR, k, self.t_s, f"final safe command failed: {exc}")

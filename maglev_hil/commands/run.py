@@ -57,10 +57,13 @@ from maglev_hil.safety import (
 from maglev_hil.telemetry import TelemetryOptionError, add_telemetry_arguments, telemetry_sinks
 from maglev_hil.transport import (
     BACKENDS,
+    LinkContext,
+    Transport,
     TransportError,
     UnknownTransportError,
-    transport_class,
+    transport_factory,
 )
+from maglev_hil.transport.factory import foreign_option
 
 DESCRIPTION = ("Run the 1 ms control loop against a rig (the main job). The other commands "
                "are listed below; each has its own --help.")
@@ -134,32 +137,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def _add_backend_arguments(parser: argparse.ArgumentParser) -> None:
-    """Every backend's own options, one group each (`Transport.add_arguments`)."""
-    owners: dict[str, list[tuple[str, str, object]]] = {}
+    """Every backend's own options, one group each (`BackendFactory.add_args`)."""
     for name in sorted(BACKENDS):
-        group = parser.add_argument_group(f"--transport {name}")
-        before = len(group._group_actions)
-        transport_class(name).add_arguments(group)
-        owners[name] = [(a.dest, a.option_strings[0], a.default)
-                        for a in group._group_actions[before:]]
-    parser.set_defaults(_backend_options=owners)
-
-
-def _foreign_option(args: argparse.Namespace) -> str | None:
-    """An option of a backend other than the chosen one that the user set, as an error (an
-    option several backends share, such as the wire backends', is the chosen one's too)."""
-    probe = argparse.ArgumentParser(add_help=False)  # what the chosen backend declares alone
-    transport_class(args.transport).add_arguments(probe.add_argument_group())
-    mine = {a.dest for a in probe._actions}
-    for name, options in args._backend_options.items():
-        for dest, flag, default in options:
-            if name != args.transport and dest not in mine and getattr(args, dest) != default:
-                return f"{flag} does not apply to --transport {args.transport}"
-    return None
+        transport_factory(name).add_args(parser)
 
 
 def _check_args(args: argparse.Namespace) -> str | None:
-    if (msg := _foreign_option(args)) is not None:
+    factories = [transport_factory(name) for name in sorted(BACKENDS)]
+    if (msg := foreign_option(args, transport_factory(args.transport), factories)) is not None:
         return msg
     if args.duration * args.rate_hz > MAX_SLOTS:
         return (f"--duration: {args.duration:g} s at {args.rate_hz:g} Hz is more than "
@@ -235,7 +220,7 @@ class _Parts:
     n_slots: int
     controller: Controller
     estimator: Any
-    transport: Any
+    transport: Transport
     sinks: list[Sink]
 
 
@@ -265,9 +250,12 @@ def _build(args: argparse.Namespace) -> _Parts | int:
     host = host_side(injections)
     rig = tuple(f"{k}@{v}" for k, v in rig_side(injections).items())
     try:
+        factory = transport_factory(args.transport)
+        transport = factory.create(factory.from_args(args), LinkContext(
+            period_s, pc, rig, drill_at=host.get("host-stall"), n_slots=n_slots))
+        traits = transport.traits
         # the estimator is tuned to the noise the sensor will have (a virtual rig's may be set)
-        estimator = build_estimator(cc, pc, period_s=period_s,
-                                    noise_std_m=getattr(args, "noise_std", None))
+        estimator = build_estimator(cc, pc, period_s=period_s, noise_std_m=traits.noise_std_m)
         controller: Controller = build_controller(cc, pc, period_s=period_s,
                                                   estimator=estimator)
         from maglev_hil.prearm import check as prearm_check
@@ -284,7 +272,6 @@ def _build(args: argparse.Namespace) -> _Parts | int:
         for kind, at in host.items():
             if kind != "host-stall":
                 controller = _PerCycleController(controller, _injected(kind, at))
-        transport = transport_class(args.transport).from_args(args, period_s, pc, rig)
         if "host-stall" in host:
             _stall_before_write(transport, host["host-stall"])
     except (UnknownTransportError, ValueError) as exc:
@@ -292,11 +279,10 @@ def _build(args: argparse.Namespace) -> _Parts | int:
     except TransportError as exc:
         return fail(str(exc), exitcodes.TRANSPORT_ERROR)
     try:  # the host must notice a silent rig no later than the rig's own watchdog does
-        check_safety_fits(sc, pc, period_s, transport.watchdog_s)
+        check_safety_fits(sc, pc, period_s, traits.watchdog_s)
         check_controller_fits(sc, cc, pc)
     except ConfigError as exc:
         return fail(str(exc))
-    transport.max_command_v = max(abs(sc.min_v), abs(sc.max_v))  # against the rig's limit
     sinks: list[Sink] = []
     if args.log is not None:
         try:
@@ -306,30 +292,34 @@ def _build(args: argparse.Namespace) -> _Parts | int:
         except OSError as exc:
             return fail(f"--log: {args.log}: {exc.strerror}")
     try:
-        sinks += telemetry_sinks(args, _recording_meta(args, pc, cc, period_s))
+        sinks += telemetry_sinks(args, _recording_meta(args, pc, cc, period_s, transport))
     except TelemetryOptionError as exc:
         return fail(str(exc))
     return _Parts(pc, cc, sc, period_s, n_slots, controller, estimator, transport, sinks)
 
 
-def _recording_meta(args: argparse.Namespace, pc: Any, cc: Any, period_s: float) -> dict:
-    """The configuration a recording carries (`telemetry.meta`)."""
+def _recording_meta(args: argparse.Namespace, pc: Any, cc: Any, period_s: float,
+                    transport: Transport) -> dict:
+    """The configuration a recording carries (`telemetry.meta`); the transport's settings
+    (`TransportReport.settings`) as it decided them."""
     from maglev_hil.telemetry import meta
 
+    st = transport.report().settings
     return meta.build("run", {"plant": args.plant, "controller": args.controller,
                               "safety": args.safety}, {
         "transport": args.transport, "controller": cc.name, "duration_s": args.duration,
-        "rate_hz": args.rate_hz, "period_s": period_s, "seed": args.seed,
-        "noise_std_m": pc.sensor.noise_std_m if args.noise_std is None else args.noise_std,
-        "free_run": args.free_run, "dry_run": args.dry_run,
-        "model_latency": args.model_latency, "inject": list(args.inject),
-        "rt": bool(args.rt and not args.free_run), "spin_us": args.spin_us})
+        "rate_hz": args.rate_hz, "period_s": period_s, "seed": st["seed"],
+        "noise_std_m": (pc.sensor.noise_std_m if st["noise_std_m"] is None
+                        else st["noise_std_m"]),
+        "free_run": bool(st["free_run"]), "dry_run": args.dry_run,
+        "model_latency": bool(st["model_latency"]), "inject": list(args.inject),
+        "rt": bool(args.rt and not st["free_run"]), "spin_us": args.spin_us})
 
 
-def _logging_cpus(args: argparse.Namespace) -> set[int] | None:
+def _logging_cpus(args: argparse.Namespace, free_run: bool) -> set[int] | None:
     """The CPUs the logging process may use: all but the loop's, when the loop is pinned
     (--rt, not free-run) and another CPU is left; else None (anywhere)."""
-    if not args.rt or args.free_run:
+    if not args.rt or free_run:
         return None
     try:
         allowed = set(os.sched_getaffinity(0))
@@ -339,16 +329,15 @@ def _logging_cpus(args: argparse.Namespace) -> set[int] | None:
     return (allowed - {target}) or None
 
 
-def _extras(loop: ControlLoop, transport: Any) -> dict[str, Any]:
-    """Whole-run arrays for the log: the loop's timing record and, where the transport models
-    the rig, the rig's own per-cycle record (`rig_*`: what the coils really got)."""
+def _extras(loop: ControlLoop, transport: Transport) -> dict[str, Any]:
+    """Whole-run arrays for the log: the loop's timing record and the transport's own
+    (`TransportReport.arrays`: a modelled rig's per-cycle record, what the coils got)."""
     extra = dict(loop.timing.arrays())
-    if hasattr(transport, "rig"):
-        extra.update({f"rig_{k}": v for k, v in transport.rig.record.arrays().items()})
+    extra.update(transport.report(with_arrays=True).arrays)
     return {**extra, **_run_figures(loop, transport)}
 
 
-def _run_figures(loop: ControlLoop, transport: Any) -> dict[str, Any]:
+def _run_figures(loop: ControlLoop, transport: Transport) -> dict[str, Any]:
     """The whole-run figures a recording carries besides the arrays (`telemetry.stream`'s
     summary document): the scheduler's counters, the fault, the link statistics."""
     import json
@@ -364,10 +353,11 @@ def _run_figures(loop: ControlLoop, transport: Any) -> dict[str, Any]:
             "link_stats_json": link}
 
 
-def _connect(args: argparse.Namespace, transport: Any) -> int | None:
-    """Open the link and check the rig (not yet armed); an exit status on failure."""
+def _connect(args: argparse.Namespace, transport: Transport) -> int | None:
+    """Open the link and check the rig (not yet armed; a latched fault cleared with
+    --clear-fault); an exit status on failure."""
     try:
-        info = transport.open()
+        info = transport.open(clear_fault=args.clear_fault)
     except TransportError as exc:
         transport.close()
         return fail(str(exc), exitcodes.TRANSPORT_ERROR)
@@ -380,11 +370,6 @@ def _connect(args: argparse.Namespace, transport: Any) -> int | None:
                         exitcodes.TRANSPORT_ERROR)
         print(f"maglev-hil: the rig is faulted at connect: {what}; clearing it "
               f"(--clear-fault)", file=sys.stderr, flush=True)
-        try:
-            transport.clear_fault()
-        except TransportError as exc:
-            transport.close()
-            return fail(str(exc), exitcodes.TRANSPORT_ERROR)
     return None
 
 
@@ -434,31 +419,34 @@ def _run(args: argparse.Namespace, stop: _Stop) -> int:
     if stop.reason:
         return _stopped_in_start_up(stop)
     transport = parts.transport
+    traits = transport.traits
     show = sys.stderr.isatty() if args.progress is None else args.progress
     # the logging process is forked before the link is opened and before any real-time step,
     # so it inherits neither; its start is not part of the loop's timing
     recorder = Recorder(parts.sinks, progress=ProgressSpec(args.duration, sys.stderr.isatty())
-                        if show else None, cpus=_logging_cpus(args))
+                        if show else None, cpus=_logging_cpus(args, traits.free_run))
     if (status := _connect(args, transport)) is not None:
         recorder.close()
         return status
-    supervisor = Supervisor(parts.sc, transport.watchdog_s, parts.period_s)
+    supervisor = Supervisor(parts.sc, traits.watchdog_s, parts.period_s)
     loop = ControlLoop(transport, parts.estimator, parts.controller, supervisor, recorder.push,
-                       parts.period_s, parts.n_slots, free_run=transport.free_run,
+                       parts.period_s, parts.n_slots, free_run=traits.free_run,
                        spin_ns=int(args.spin_us * 1e3), drive=not args.dry_run)
     rt: RealtimeSession | None = None
     preflight: dict[str, Any] | None = None
     armed = False
     try:
-        if not stop.reason and args.rt and not transport.free_run:
+        if not stop.reason and args.rt and not traits.free_run:
             rt = setup_realtime(args.rt_priority, args.cpu, helper_tids=(recorder.pid,))
-        if not stop.reason and not transport.free_run:
+        if not stop.reason and not traits.free_run:
             # measured before arming: an armed rig wants commands
-            preflight = _preflight(args.spin_us, transport.watchdog_s)
+            preflight = _preflight(args.spin_us, traits.watchdog_s)
         if not stop.reason and not args.dry_run:
-            transport.arm()
+            # the safety limits against the rig's overvoltage limit
+            warnings = transport.arm(max_command_v=max(abs(parts.sc.min_v),
+                                                       abs(parts.sc.max_v)))
             armed = True
-            for line in transport.warnings:
+            for line in warnings:
                 print(f"maglev-hil: warning: {line}", file=sys.stderr, flush=True)
     except TransportError as exc:
         _abandon(rt, transport, recorder)
@@ -470,11 +458,11 @@ def _run(args: argparse.Namespace, stop: _Stop) -> int:
     try:
         result = loop.run()
     finally:
-        # disarm at once: the real-time restore can take longer than the rig's watchdog
-        transport.disarm()
+        # disarm and close at once: the real-time restore can take longer than the rig's
+        # watchdog
+        transport.close()
         if rt is not None:
             rt.restore()
-        transport.close()
         log = recorder.close(_extras(loop, transport))
     summary = report.build(args, parts, loop, result, supervisor, transport, log, rt,
                            preflight)
@@ -482,7 +470,7 @@ def _run(args: argparse.Namespace, stop: _Stop) -> int:
     return report.status(summary, supervisor, log, args, loop)
 
 
-def _abandon(rt: RealtimeSession | None, transport: Any, recorder: Recorder) -> None:
+def _abandon(rt: RealtimeSession | None, transport: Transport, recorder: Recorder) -> None:
     """Undo start-up before the loop ran: real-time steps, the link (disarmed), the logging
     process."""
     if rt is not None:

@@ -25,7 +25,9 @@ def build(args: Any, parts: Any, loop: Any, result: Any, supervisor: Any, transp
     rows = log.rows
     metrics = (record_metrics(rows, parts.pc.params, parts.pc.x0[0], parts.period_s)
                if rows is not None else None)
-    x_final = transport.truth()
+    tr = transport.report()  # the transport's side: settings, rig, final truth
+    st = tr.settings
+    x_final = tr.truth
     left = fault is not None and fault.kind.left_safe_region
     diverged = left or (x_final is not None and not math.isfinite(x_final[0]))
     stopped_by = loop.stop_reason if result.stopped_by == "signal" else result.stopped_by
@@ -35,7 +37,7 @@ def build(args: Any, parts: Any, loop: Any, result: Any, supervisor: Any, transp
         "diverged": bool(diverged),
         "metrics": metrics,
         "timing": loop.timing.summary(result.deadline_misses, result.skipped_cycles,
-                                      transport.free_run),
+                                      bool(st["free_run"])),
         "safety": {"faults": [fault.to_dict()] if fault is not None else [],
                    "slew_limited_cycles": supervisor.slew_limited,
                    "stale_frames": supervisor.stale_frames},
@@ -43,11 +45,11 @@ def build(args: Any, parts: Any, loop: Any, result: Any, supervisor: Any, transp
             "transport": args.transport, "controller": parts.cc.name,
             "controller_file": parts.cc.source, "plant_file": parts.pc.source,
             "safety_file": parts.sc.source, "duration_s": args.duration,
-            "rate_hz": args.rate_hz, "seed": getattr(args, "seed", None),
+            "rate_hz": args.rate_hz, "seed": st["seed"],
             "noise_std_m": (parts.pc.sensor.noise_std_m
-                            if getattr(args, "noise_std", None) is None else args.noise_std),
-            "free_run": transport.free_run, "dry_run": args.dry_run,
-            "rt": bool(args.rt and not transport.free_run), "stopped_by": stopped_by,
+                            if st["noise_std_m"] is None else st["noise_std_m"]),
+            "free_run": bool(st["free_run"]), "dry_run": args.dry_run,
+            "rt": bool(args.rt and not st["free_run"]), "stopped_by": stopped_by,
             "slots": result.slots, "inject": list(args.inject),
             "link_error": None if link_error is None else str(link_error),
         },
@@ -58,7 +60,7 @@ def build(args: Any, parts: Any, loop: Any, result: Any, supervisor: Any, transp
         "telemetry": telemetry_summary(getattr(log, "reports", []),
                                        getattr(log, "close_s", None)),
         "link": transport.stats.to_dict(),
-        "rig": transport.rig_report() if hasattr(transport, "rig_report") else None,
+        "rig": tr.rig,
         "realtime": rt.to_dict() if rt is not None else [],
         "preflight": preflight,
     }

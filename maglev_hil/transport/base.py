@@ -3,13 +3,17 @@
 Modelled on python-can's ``BusABC``: the public methods own the state checks, the idempotent
 ``close()``, the context manager and the link statistics; a backend overrides only the
 underscored hooks (``_open``, ``_arm``, ``_disarm``, ``_read_internal``, ``_write``,
-``_close``). The loop sees typed messages (`SensorSample`, `DriveCommand`), never bytes, so a
-serial or CAN backend only has to decode into the same types.
+``_close``, ``_traits`` and the report's). What the main job needs to know of a backend goes
+through two frozen objects, `LinkTraits` (before the run) and `TransportReport` (after it),
+so nothing outside a backend reads its options or branches on its type. The loop sees typed
+messages (`SensorSample`, `DriveCommand`), never bytes, so a serial or CAN backend only has to
+decode into the same types.
 
 Lifecycle (ros2_control's INACTIVE/ACTIVE split): ``open()`` connects and returns the rig's
-`RigInfo` (protocol version, status); sensor frames can be read from then on. ``arm()`` lets
-the rig drive the coils; a command with ``enable=False`` never does. ``close()`` is safe to
-repeat and is also called by ``__exit__``.
+`RigInfo` (protocol version, status; ``clear_fault`` clears a latched fault); sensor frames
+can be read from then on. ``arm()`` lets the rig drive the coils; a command with
+``enable=False`` never does. ``close()`` disarms and releases; it is safe to repeat and is
+also called by ``__exit__``.
 """
 
 from __future__ import annotations
@@ -17,8 +21,10 @@ from __future__ import annotations
 import math
 import time
 from abc import ABC, abstractmethod
-from dataclasses import dataclass
-from typing import Any, NamedTuple
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass, field
+from typing import Any, ClassVar, NamedTuple
 
 from firmware_protocol import PROTOCOL_VERSION_MAJOR, WATCHDOG_DEFAULT_MS, RigState
 from maglev_hil.link.stats import LinkStats
@@ -138,66 +144,146 @@ def rig_summary(**fields: Any) -> dict[str, Any]:
 
 
 @dataclass(frozen=True)
-class TransportOptions:
-    """Everything a backend may be built from; each backend uses what applies to it and
-    rejects (TransportError or ValueError) what it cannot honour, e.g. free_run on a real link.
+class LinkTraits:
+    """What a link does to a run, fixed when the backend is built: what the main job sizes
+    its checks by and what the loop tells the estimator.
+
+    free_run: the backend steps its plant one period per read, as fast as it goes (virtual);
+    watchdog_s: the rig's command watchdog as the host knows it (SPEC.md §5: 5 ms unless
+    set); command_resolution_v: the step in which the link carries a coil voltage (0.0:
+    exactly, as a float); command_limits_v: the rig driver's bounds, which clamp an enabled
+    command; noise_std_m: the sensor noise the samples carry where the backend sets it (a
+    virtual rig's --noise-std), None: the plant config's; carried: a voltage as the link
+    delivers it (the codec's encoding read back on a wire).
     """
 
-    period_s: float = 1e-3
-    plant: Any = None  # config.PlantConfig, for the virtual rig
-    seed: int = 0
-    noise_std_m: float | None = None
     free_run: bool = False
-    model_latency: bool = False  # virtual: a command acts when written, not at its sample
-    inject: tuple[str, ...] = ()  # fault injections "kind@frame" (virtual transport)
-    url: str | None = None  # port / channel of a real link
+    watchdog_s: float = WATCHDOG_DEFAULT_MS * 1e-3
+    command_resolution_v: float = 0.0
+    command_limits_v: tuple[float, float] = (-math.inf, math.inf)
+    noise_std_m: float | None = None
+    carried: Callable[[float], float] = float
+
+    def applied_voltage(self, upper_v: float) -> float:
+        """The voltage the rig's upper coil gets for an enabled command of `upper_v`: as the
+        link carries it, clamped to `command_limits_v`; a NaN drives 0 V. What the loop tells
+        the estimator, so that the rounding is not an unexplained acceleration to it."""
+        v = self.carried(upper_v)
+        if v != v:
+            return 0.0
+        lo, hi = self.command_limits_v
+        return hi if v > hi else (lo if v < lo else v)
+
+
+@dataclass(frozen=True)
+class TransportReport:
+    """The backend's side of a run, read once it is over (and after `close`).
+
+    rig: the summary's `rig` object (`rig_summary`), None where the backend knows no rig;
+    settings: the run settings the backend decided, the same keys on every backend
+    (`SETTING_KEYS`; None where it has none); arrays: whole-run arrays for the log (a
+    modelled rig's own record, `rig_*`; empty on a wire, and unless asked for); truth: the
+    plant's true state at the newest frame where the backend models it; warnings: the lines
+    arming produced.
+    """
+
+    rig: dict[str, Any] | None = None
+    settings: dict[str, Any] = field(default_factory=dict)
+    arrays: dict[str, Any] = field(default_factory=dict)
+    truth: tuple[float, float] | None = None
+    warnings: tuple[str, ...] = ()
+
+
+#: The keys of `TransportReport.settings` (the summary's `run` takes them).
+SETTING_KEYS = ("seed", "noise_std_m", "free_run", "model_latency")
+
+
+def settings(**given: Any) -> dict[str, Any]:
+    """`TransportReport.settings`: SETTING_KEYS in order, None where not given."""
+    unknown = set(given) - set(SETTING_KEYS)
+    if unknown:
+        raise ValueError(f"not transport settings: {sorted(unknown)}")
+    return {k: given.get(k) for k in SETTING_KEYS}
+
+
+@contextmanager
+def error_check(exception_type: type[TransportError], where: str) -> Iterator[None]:
+    """Any other exception raised inside becomes one `exception_type` line naming `where`
+    (python-can's `error_check`): a driver's error is wrapped once, here at the transport's
+    boundary, and a TransportError (already one line) passes unchanged."""
+    try:
+        yield
+    except TransportError:
+        raise
+    except Exception as exc:  # noqa: BLE001 - drivers raise anything; wrapped once
+        raise exception_type(f"{where}: {one_line(exc)}") from exc
+
+
+def one_line(exc: BaseException) -> str:
+    """One line of an exception (a driver's message may span lines), at most 200 chars."""
+    text = " ".join(str(exc).split()) or type(exc).__name__
+    return text if len(text) <= 200 else text[:200] + "..."
 
 
 class Transport(ABC):
-    """A link to one rig. Subclasses override the underscored hooks only."""
+    """A link to one rig, built by its backend's factory (`transport.factory`) or its typed
+    constructor. The public surface is what the main job and the loop use: `open`, `arm`,
+    `read`, `write`, `close`, `truth`, `stats`, `traits` and `report()`; subclasses override
+    the underscored hooks only (tests/test_transport_api.py holds the set)."""
 
-    name = "abstract"
+    name: ClassVar[str] = "abstract"
     _is_open = False  # class attribute: a half-built transport needs no cleanup
 
     def __init__(self) -> None:
         self.stats = LinkStats()
         self._last_seq = -1
         self._last_rx_ns = 0
-        self.info: RigInfo | None = None
-        #: What the host should hear about the rig before the run (one line each, printed
-        #: by the main job after arming): e.g. a rig with no overvoltage limit
-        self.warnings: list[str] = []
+        self._info: RigInfo | None = None
+        #: the largest |coil voltage| the host may command (`arm`'s max_command_v): a wire
+        #: transport refuses to arm a rig whose overvoltage limit is below it
+        self._max_command_v: float | None = None
+        #: what the host should hear about the rig before the run (one line each, returned
+        #: by `arm`): e.g. a rig with no overvoltage limit
+        self._warnings: list[str] = []
+
+    @property
+    def traits(self) -> LinkTraits:
+        """What this link does to a run (`LinkTraits`), from the backend's `_traits`."""
+        return self._traits()
 
     # -- lifecycle -------------------------------------------------------------------------
-    def open(self) -> RigInfo:
-        """Connect and read the rig's version and status; refuses an incompatible rig."""
+    def open(self, clear_fault: bool = False) -> RigInfo:
+        """Connect and read the rig's version and status; refuses an incompatible rig.
+
+        clear_fault: a rig latched faulted at connect is sent ClearFault (it returns to IDLE
+        and may be armed; a TransportError if it stays faulted); the RigInfo returned is
+        still the status at connect, so the caller can say what was cleared."""
         if self._is_open:
-            assert self.info is not None
-            return self.info
-        info = self._open()
+            assert self._info is not None
+            return self._info
+        with error_check(TransportOpenError, self.name):
+            info = self._open()
         self._is_open = True
-        self.info = info
+        self._info = info
         if info.protocol_version != PROTOCOL_VERSION:
             self.close()
-            raise TransportError(f"{self.name}: rig speaks protocol version "
-                                 f"{info.protocol_version}, this host {PROTOCOL_VERSION}")
+            raise TransportOpenError(f"{self.name}: rig speaks protocol version "
+                                     f"{info.protocol_version}, this host {PROTOCOL_VERSION}")
+        if clear_fault and info.status & STATUS_FAULTED:
+            self._clear_fault()
         return info
 
-    def arm(self, timeout_s: float = 1.0) -> None:
-        """Let the rig drive the coils (it still obeys each command's enable bit)."""
+    def arm(self, timeout_s: float = 1.0,
+            max_command_v: float | None = None) -> tuple[str, ...]:
+        """Let the rig drive the coils (it still obeys each command's enable bit); returns the
+        warnings the host should print (one line each).
+
+        max_command_v: the largest |coil voltage| the host may command (the safety limits):
+        a wire transport refuses to arm a rig whose overvoltage limit is below it."""
         self._check_open()
+        self._max_command_v = max_command_v
         self._arm(timeout_s)
-
-    def clear_fault(self) -> None:
-        """Clear the rig's latched fault (ClearFault): the rig returns to IDLE and may be
-        armed again; TransportError if it stays faulted."""
-        self._check_open()
-        self._clear_fault()
-
-    def disarm(self) -> None:
-        """Stop driving the coils; safe to call in any state."""
-        if self._is_open:
-            self._disarm()
+        return tuple(self._warnings)
 
     def close(self) -> None:
         """Disarm and release the link; idempotent."""
@@ -208,10 +294,6 @@ class Transport(ABC):
         finally:
             self._is_open = False
             self._close()
-
-    @property
-    def is_open(self) -> bool:
-        return self._is_open
 
     def __enter__(self) -> Transport:
         self.open()
@@ -256,62 +338,38 @@ class Transport(ABC):
             st.add_rtt(time.monotonic_ns() - self._last_rx_ns)
 
     def truth(self) -> tuple[float, float] | None:
-        """The true state (x1, x2) at the newest frame, where the backend knows it (virtual)."""
+        """The true state (x1, x2) at the newest frame, where the backend models the plant
+        (virtual): the loop logs it each cycle beside the measurement; None on a wire."""
         return None
 
-    # -- what the link and the rig do to a command -------------------------------------------
-    #: The step in which the link carries a coil voltage [V] (0.0: exactly, as a float)
-    command_resolution_v = 0.0
-    #: The rig driver's known voltage bounds [V]: it clamps an enabled command to them
-    command_limits_v: tuple[float, float] = (-math.inf, math.inf)
-
-    def applied_voltage(self, upper_v: float) -> float:
-        """The voltage the rig's upper coil gets for an enabled command of `upper_v`: as the
-        link carries it (`_carried`: its resolution) clamped to `command_limits_v`; a NaN
-        drives 0 V. What the loop tells the estimator, so that the rounding is not an
-        unexplained acceleration to it."""
-        v = self._carried(upper_v)
-        if v != v:
-            return 0.0
-        lo, hi = self.command_limits_v
-        return hi if v > hi else (lo if v < lo else v)
-
-    def _carried(self, upper_v: float) -> float:
-        """`upper_v` as the link delivers it to the rig (here: exactly)."""
-        return upper_v
+    def report(self, with_arrays: bool = False) -> TransportReport:
+        """The backend's side of the run (`TransportReport`): the summary's `rig` and run
+        settings, the final truth and, `with_arrays`, the log's arrays (a copy of a whole
+        run's record: asked for once); valid after `close`."""
+        return TransportReport(rig=self._rig_report(), settings=self._settings(),
+                               arrays=self._arrays() if with_arrays else {},
+                               truth=self.truth(), warnings=tuple(self._warnings))
 
     def _check_open(self) -> None:
         if not self._is_open:
             raise TransportClosedError(f"{self.name}: transport is not open")
 
     # -- backend hooks -----------------------------------------------------------------------
-    #: True for a backend that steps its plant one period per read, as fast as it goes
-    free_run = False
-    #: The largest |coil voltage| the host may command (the safety limits), set by the main
-    #: job: a wire transport refuses to arm a rig whose overvoltage limit is below it
-    max_command_v: float | None = None
-    #: The rig's command watchdog as the host knows it (SPEC.md §5: 5 ms unless set)
-    watchdog_s = WATCHDOG_DEFAULT_MS * 1e-3
+    @abstractmethod
+    def _traits(self) -> LinkTraits:
+        """This backend's `LinkTraits`."""
 
-    @classmethod
-    def add_arguments(cls, group: Any) -> None:
-        """Add this backend's own command-line options to an argparse group (none here).
-
-        The main job adds every backend's group; an option of a backend other than the one
-        chosen is refused if the user set it."""
+    def _rig_report(self) -> dict[str, Any] | None:
+        """The summary's `rig` object (`rig_summary`), None if the backend knows no rig."""
         return None
 
-    @classmethod
-    def from_args(cls, args: Any, period_s: float, plant: Any,
-                  inject: tuple[str, ...] = ()) -> Transport:
-        """Build the backend from the parsed command line (its own options on `args`), the
-        loop's period, the plant config and the rig-side injections."""
-        return cls.from_options(TransportOptions(period_s=period_s, plant=plant, inject=inject))
+    def _settings(self) -> dict[str, Any]:
+        """The run settings this backend decided (`settings`)."""
+        return settings(free_run=self._traits().free_run)
 
-    @classmethod
-    @abstractmethod
-    def from_options(cls, opts: TransportOptions) -> Transport:
-        """Build the backend from options given in code (tests, tools)."""
+    def _arrays(self) -> dict[str, Any]:
+        """Whole-run arrays for the log (none here)."""
+        return {}
 
     @abstractmethod
     def _open(self) -> RigInfo:

@@ -24,10 +24,12 @@ hand); otherwise `recv` with the time left.
 
 from __future__ import annotations
 
+import argparse
 import contextlib
 import re
 import select
 import time
+from dataclasses import dataclass
 from typing import Any
 
 import can
@@ -36,8 +38,15 @@ from can.util import cast_from_string, load_config
 from maglev_hil.argtypes import bounded_int
 from maglev_hil.link.codec import HOST_RECEIVES, CanFraming, Message
 from maglev_hil.link.opening import OPEN_HINTS, open_failure
-from maglev_hil.transport.base import LinkLostError, TransportOpenError, TransportOptions
-from maglev_hil.transport.wire import WireTransport, driver_bounds
+from maglev_hil.transport.base import LinkLostError, TransportOpenError
+from maglev_hil.transport.factory import BackendFactory, LinkContext, option
+from maglev_hil.transport.wire import (
+    WireOptions,
+    WireTransport,
+    add_wire_args,
+    driver_bounds,
+    real_time_only,
+)
 
 DEFAULT_NODE = 1
 #: Frames taken per readable wake-up at most (7 per ms at 1 kHz: a flood's guard).
@@ -47,8 +56,6 @@ _KWARG = re.compile(r"([_a-zA-Z][_a-zA-Z0-9]*)=(\S*)")
 
 def bus_kwarg(text: str) -> tuple[str, Any]:
     """argparse type of one ``--bus-kwargs`` item, as python-can's CLI parses it."""
-    import argparse
-
     m = _KWARG.fullmatch(text)
     if m is None:
         raise argparse.ArgumentTypeError(f"expected NAME=VALUE, got {text[:40]!r}")
@@ -78,59 +85,6 @@ class CanTransport(WireTransport):
         # pyserial (slcan) fails a write that took longer than its timeout, even when it
         # completed: only a stall that long counts as a lost link
         self._send_timeout = max(0.050, 10 * period_s)
-
-    @classmethod
-    def add_arguments(cls, group: Any) -> None:
-        group.add_argument("--interface", metavar="I", default=None,
-                           help="python-can interface (socketcan, slcan, virtual, pcan, ...; "
-                                "default: CAN_INTERFACE or the python-can config file)")
-        group.add_argument("--channel", metavar="C", default=None,
-                           help="python-can channel (can0, /dev/ttyACM0, ...; default: "
-                                "CAN_CHANNEL or the config file)")
-        group.add_argument("--bitrate", metavar="B", type=bounded_int(1), default=None,
-                           help="bit rate (default: CAN_BITRATE, the config file or the "
-                                "interface's own)")
-        group.add_argument("--node", metavar="N", type=bounded_int(0, 63), default=DEFAULT_NODE,
-                           help=f"the rig's node id (default: {DEFAULT_NODE})")
-        group.add_argument("--bus-kwargs", metavar="K=V", nargs="+", type=bus_kwarg,
-                           default=None, help="more keyword arguments for can.Bus, as in "
-                                              "python-can's tools (e.g. sleep_after_open=0)")
-        group.add_argument("--can-config", metavar="FILE", default=None,
-                           help="python-can config file (default: python-can's own search)")
-        group.add_argument("--can-context", metavar="NAME", default=None,
-                           help="python-can config context: that section of the file and "
-                                "CAN_*_NAME variables")
-        cls.add_wire_arguments(group)
-
-    @classmethod
-    def from_args(cls, args: Any, period_s: float, plant: Any,
-                  inject: tuple[str, ...] = ()) -> CanTransport:
-        given: dict[str, Any] = {"interface": args.interface, "channel": args.channel,
-                                 "bitrate": args.bitrate}
-        given.update(dict(args.bus_kwargs or ()))
-        opts = TransportOptions(period_s=period_s, plant=plant, inject=inject)
-        return cls.from_options(opts, config=given, node=args.node,
-                                config_path=args.can_config, context=args.can_context,
-                                watchdog_ms=args.watchdog_ms,
-                                reply_timeout_ms=args.reply_timeout_ms)
-
-    @classmethod
-    def from_options(cls, opts: TransportOptions, config: dict[str, Any] | None = None,
-                     node: int = DEFAULT_NODE, config_path: str | None = None,
-                     context: str | None = None,
-                     watchdog_ms: int | None = None,
-                     reply_timeout_ms: int | None = None) -> CanTransport:
-        if opts.inject:
-            raise ValueError(f"--inject {opts.inject[0]}: a CAN rig's faults are injected at "
-                             "the rig (maglev-hil rig --inject ...), not by the host")
-        if opts.free_run:
-            raise ValueError("can: a real link runs in real time (no free-run)")
-        config = dict(config or {})
-        if opts.url and "channel" not in config:
-            config["channel"] = opts.url
-        return cls(config, node, opts.period_s, config_path, context, watchdog_ms=watchdog_ms,
-                   command_limits_v=driver_bounds(opts.plant), plant=opts.plant,
-                   reply_timeout_ms=reply_timeout_ms)
 
     # -- the link ---------------------------------------------------------------------------
     def _new_decoder(self) -> Any:
@@ -266,3 +220,61 @@ def _open_bus(config: dict[str, Any]) -> Any:
 def _why(exc: BaseException) -> str:
     text = " ".join(str(exc).split()) or type(exc).__name__
     return text if len(text) <= 200 else text[:200] + "..."
+
+
+@dataclass(frozen=True)
+class CanOptions(WireOptions):
+    """The CAN backend's options: what python-can's loader is given (`interface`,
+    `channel`, `bitrate`, `bus_kwargs`; the rest from its environment variables and config
+    file) and the rig's node (`CanTransport`'s arguments)."""
+
+    interface: str | None = option("--interface")
+    channel: str | None = option("--channel")
+    bitrate: int | None = option("--bitrate")
+    node: int = option("--node", DEFAULT_NODE)
+    bus_kwargs: tuple[tuple[str, Any], ...] = option("--bus-kwargs", ())
+    can_config: str | None = option("--can-config")
+    can_context: str | None = option("--can-context")
+
+
+class CanFactory(BackendFactory):
+    """A CAN rig from the command line (moteus's transport_factory shape)."""
+
+    name = "can"
+    options = CanOptions
+
+    @classmethod
+    def add_args(cls, parser: argparse.ArgumentParser) -> None:
+        group = cls.group(parser)
+        off = argparse.SUPPRESS  # the defaults are CanOptions' (transport.factory)
+        group.add_argument("--interface", metavar="I", default=off,
+                           help="python-can interface (socketcan, slcan, virtual, pcan, ...; "
+                                "default: CAN_INTERFACE or the python-can config file)")
+        group.add_argument("--channel", metavar="C", default=off,
+                           help="python-can channel (can0, /dev/ttyACM0, ...; default: "
+                                "CAN_CHANNEL or the config file)")
+        group.add_argument("--bitrate", metavar="B", type=bounded_int(1), default=off,
+                           help="bit rate (default: CAN_BITRATE, the config file or the "
+                                "interface's own)")
+        group.add_argument("--node", metavar="N", type=bounded_int(0, 63), default=off,
+                           help=f"the rig's node id (default: {DEFAULT_NODE})")
+        group.add_argument("--bus-kwargs", metavar="K=V", nargs="+", type=bus_kwarg,
+                           default=off, help="more keyword arguments for can.Bus, as in "
+                                             "python-can's tools (e.g. sleep_after_open=0)")
+        group.add_argument("--can-config", metavar="FILE", default=off,
+                           help="python-can config file (default: python-can's own search)")
+        group.add_argument("--can-context", metavar="NAME", default=off,
+                           help="python-can config context: that section of the file and "
+                                "CAN_*_NAME variables")
+        add_wire_args(parser)
+
+    @classmethod
+    def create(cls, options: CanOptions, context: LinkContext) -> CanTransport:
+        real_time_only("can", context)
+        given: dict[str, Any] = {"interface": options.interface, "channel": options.channel,
+                                 "bitrate": options.bitrate}
+        given.update(dict(options.bus_kwargs))
+        return CanTransport(given, options.node, context.period_s, options.can_config,
+                            options.can_context, watchdog_ms=options.watchdog_ms,
+                            command_limits_v=driver_bounds(context.plant),
+                            plant=context.plant, reply_timeout_ms=options.reply_timeout_ms)

@@ -18,11 +18,13 @@ handlers without one (``loop://``) are polled every 50 us within the same bound.
 
 from __future__ import annotations
 
+import argparse
 import contextlib
 import errno
 import os
 import select
 import time
+from dataclasses import dataclass
 from typing import Any
 
 import serial
@@ -30,8 +32,15 @@ import serial
 from maglev_hil.argtypes import bounded_int
 from maglev_hil.link.codec import Message, SerialFraming
 from maglev_hil.link.opening import open_failure
-from maglev_hil.transport.base import LinkLostError, TransportOpenError, TransportOptions
-from maglev_hil.transport.wire import WireTransport, driver_bounds
+from maglev_hil.transport.base import LinkLostError, TransportOpenError
+from maglev_hil.transport.factory import BackendFactory, LinkContext, option
+from maglev_hil.transport.wire import (
+    WireOptions,
+    WireTransport,
+    add_wire_args,
+    driver_bounds,
+    real_time_only,
+)
 
 #: SPEC §4: 921 600 baud carries 1 kHz with room (13.5 % load); the recommended rate.
 DEFAULT_BAUD = 921_600
@@ -61,39 +70,6 @@ class SerialTransport(WireTransport):
         self._encode = SerialFraming.encode
         self._write_timeout = max(0.010, 10 * period_s)
         self._posix = False
-
-    @classmethod
-    def add_arguments(cls, group: Any) -> None:
-        group.add_argument("--port", metavar="PORT", default=None,
-                           help="the rig's serial port: a device path, a pty, or a pyserial "
-                                "URL (loop://, socket://HOST:PORT, spy://PORT, ...)")
-        group.add_argument("--baud", metavar="B", type=bounded_int(1), default=DEFAULT_BAUD,
-                           help=f"baud rate (default: {DEFAULT_BAUD}; ignored by ptys and "
-                                "URL handlers)")
-        cls.add_wire_arguments(group)
-
-    @classmethod
-    def from_args(cls, args: Any, period_s: float, plant: Any,
-                  inject: tuple[str, ...] = ()) -> SerialTransport:
-        return cls.from_options(TransportOptions(period_s=period_s, plant=plant, inject=inject,
-                                                 url=args.port), baud=args.baud,
-                                watchdog_ms=args.watchdog_ms,
-                                reply_timeout_ms=args.reply_timeout_ms)
-
-    @classmethod
-    def from_options(cls, opts: TransportOptions, baud: int = DEFAULT_BAUD,
-                     watchdog_ms: int | None = None,
-                     reply_timeout_ms: int | None = None) -> SerialTransport:
-        if opts.inject:
-            raise ValueError(f"--inject {opts.inject[0]}: a serial rig's faults are injected at "
-                             "the rig (maglev-hil rig --inject ...), not by the host")
-        if opts.free_run:
-            raise ValueError("serial: a real link runs in real time (no free-run)")
-        if not opts.url:
-            raise ValueError("--transport serial needs --port PATH or URL")
-        return cls(opts.url, baud, opts.period_s, watchdog_ms=watchdog_ms,
-                   command_limits_v=driver_bounds(opts.plant), plant=opts.plant,
-                   reply_timeout_ms=reply_timeout_ms)
 
     # -- the link ---------------------------------------------------------------------------
     def _new_decoder(self) -> Any:
@@ -220,3 +196,40 @@ def _why(exc: BaseException) -> str:
     """One line of an exception (pyserial's messages may span lines)."""
     text = " ".join(str(exc).split()) or type(exc).__name__
     return text if len(text) <= 200 else text[:200] + "..."
+
+
+@dataclass(frozen=True)
+class SerialOptions(WireOptions):
+    """The serial backend's options (`SerialTransport`'s arguments of the same meaning)."""
+
+    port: str | None = option("--port")
+    baud: int = option("--baud", DEFAULT_BAUD)
+
+
+class SerialFactory(BackendFactory):
+    """A serial rig from the command line (moteus's transport_factory shape)."""
+
+    name = "serial"
+    options = SerialOptions
+
+    @classmethod
+    def add_args(cls, parser: argparse.ArgumentParser) -> None:
+        group = cls.group(parser)
+        group.add_argument("--port", metavar="PORT", default=argparse.SUPPRESS,
+                           help="the rig's serial port: a device path, a pty, or a pyserial "
+                                "URL (loop://, socket://HOST:PORT, spy://PORT, ...)")
+        group.add_argument("--baud", metavar="B", type=bounded_int(1),
+                           default=argparse.SUPPRESS,
+                           help=f"baud rate (default: {DEFAULT_BAUD}; ignored by ptys and "
+                                "URL handlers)")
+        add_wire_args(parser)
+
+    @classmethod
+    def create(cls, options: SerialOptions, context: LinkContext) -> SerialTransport:
+        real_time_only("serial", context)
+        if not options.port:
+            raise ValueError("--transport serial needs --port PATH or URL")
+        return SerialTransport(options.port, options.baud, context.period_s,
+                               watchdog_ms=options.watchdog_ms,
+                               command_limits_v=driver_bounds(context.plant),
+                               plant=context.plant, reply_timeout_ms=options.reply_timeout_ms)

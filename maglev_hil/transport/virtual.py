@@ -31,14 +31,17 @@ the next read, never in the write.
 
 `rig` is the rig model: its record, state machine and summary are the rig's side of a run.
 Its record is a fixed-size ring (`rig.record`), never grown inside the loop: `record_rows`
-preallocates it for the run (`from_args` sizes it from `--duration`, with room for the rig's
-cycles past the loop's end), so it holds every row of the run.
+preallocates it for the run (`VirtualFactory.create` sizes it from the run's slots, with room
+for the rig's cycles past the loop's end), so it holds every row of the run.
 """
 
 from __future__ import annotations
 
+import argparse
 import math
 import time
+from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 from firmware_protocol import PROTOCOL_VERSION_MINOR, Result, RigState
@@ -54,13 +57,15 @@ from maglev_hil.rig.state import NEVER
 from maglev_hil.transport.base import (
     PROTOCOL_VERSION,
     DriveCommand,
+    LinkTraits,
     RigInfo,
     SensorSample,
     Transport,
     TransportError,
-    TransportOptions,
     rig_summary,
+    settings,
 )
+from maglev_hil.transport.factory import BackendFactory, LinkContext, option
 
 _NAN = math.nan
 #: Record rows beyond the run's slots: the rig's cycles while the run shuts down (16 s at 1 kHz).
@@ -99,6 +104,7 @@ class VirtualTransport(Transport):
         self.period_s = period_s
         self.free_run = free_run
         self.model_latency = model_latency
+        self.seed, self.noise_std_m = seed, noise_std_m
         self.inject = dict(inject or {})
         #: the plant the disc obeys (`--rig-plant`): the model itself unless given
         self.rig_plant = plant if rig_plant is None else rig_plant
@@ -109,76 +115,34 @@ class VirtualTransport(Transport):
                        watchdog_acts_from=0 if watchdog == "enforce" else (
                            NEVER if drill_at is None else drill_at), capacity=record_rows)
         self._step, self._sample, self._command = self.rig.step, self.rig.sample, self.rig.command
-        self.watchdog_s = self.rig.sm.watchdog_ms * 1e-3
-        # what the rig does to a command: carried exactly (a float), clamped to its driver's
-        # bounds (`Rig.command`)
-        self.command_limits_v = (self.rig.u_min, self.rig.u_max)
         self._t0_ns = 0  # host monotonic time of rig time 0 (real time); 0: not started
         self.last_command: DriveCommand | None = None
         self.commands_received = 0
 
-    @classmethod
-    def add_arguments(cls, group: Any) -> None:
-        group.add_argument("--noise-std", metavar="M", default=None, type=non_negative_float,
-                           help="sensor noise std [m] (default: the plant config's)")
-        group.add_argument("--seed", metavar="N", type=bounded_int(0), default=0,
-                           help="sensor noise seed (default: 0, as `simulate`)")
-        group.add_argument("--free-run", action="store_true",
-                           help="advance the plant one period per cycle, as fast as possible "
-                                "(tests, batch work; no real-time set-up)")
-        group.add_argument("--rig-watchdog-ms", metavar="MS", default=None,
-                           type=bounded_int(WATCHDOG_MIN_MS, WATCHDOG_MAX_MS),
-                           help="the virtual rig's command watchdog (default: 5 ms, as "
-                                "firmware_protocol/SPEC.md; benchmarks that must survive host "
-                                "stalls set it longer)")
-        group.add_argument("--rig-watchdog", choices=WATCHDOG_MODES, default="observe",
-                           help="observe (default): a host stall longer than the rig's "
-                                "watchdog is counted and reported (a physical rig would have "
-                                "cut the coils) and the run goes on; enforce: the virtual "
-                                "rig cuts the coils and faults, as the firmware does "
-                                "(--inject host-stall@N always enforces)")
-        group.add_argument("--model-latency", action="store_true",
-                           help="a command changes the coil voltage when it is written, so "
-                                "the host's read and compute time delay it as on a rig "
-                                "(default: from the sample instant of the frame it answers, "
-                                "the simulator's zero-order hold)")
-        group.add_argument("--rig-plant", metavar="CONFIG", type=config_file("rigs", "plant"),
-                           default=None,
-                           help=config_help("the plant the disc obeys: a plant config plus "
-                                            "optional 'coil: {tau_s}' (lag of the effective "
-                                            "input) and 'disturbance: {force_n}' (a constant "
-                                            "force along +x1); its sensor section is the "
-                                            "rig's (default: --plant itself, which stays the "
-                                            "controller's and estimator's model)",
-                                            "rigs", "plant"))
-
-    @classmethod
-    def from_args(cls, args: Any, period_s: float, plant: Any,
-                  inject: tuple[str, ...] = ()) -> VirtualTransport:
-        if plant is None:
-            raise ValueError("the virtual transport needs a plant config")
-        rig_file = getattr(args, "rig_plant", None)
-        rig_plant = None if rig_file is None else load_rig_plant(rig_file)  # ConfigError: exit 2
-        # a host-stall drill tests the firmware's watchdog: it acts from the drill's frame
-        drill_at = parse_injections(getattr(args, "inject", ()) or ()).get("host-stall")
-        run_rows = round(args.duration / period_s) if getattr(args, "duration", None) else 0
-        return cls(plant, period_s, args.seed, args.noise_std, args.free_run,
-                   parse_injections(inject), args.model_latency, args.rig_watchdog_ms,
-                   rig_plant=rig_plant, watchdog=args.rig_watchdog, drill_at=drill_at,
-                   record_rows=run_rows + RECORD_MARGIN_ROWS)
-
-    @classmethod
-    def from_options(cls, opts: TransportOptions) -> VirtualTransport:
-        if opts.plant is None:
-            raise ValueError("the virtual transport needs a plant config")
-        return cls(opts.plant, opts.period_s, opts.seed, opts.noise_std_m, opts.free_run,
-                   parse_injections(opts.inject), opts.model_latency)
-
     # -- the rig's state, for tests and summaries ------------------------------------------
-    def rig_report(self) -> dict[str, Any]:
+    def _traits(self) -> LinkTraits:
+        # what the rig does to a command: carried exactly (a float), clamped to its driver's
+        # bounds (`Rig.command`)
+        return LinkTraits(free_run=self.free_run, watchdog_s=self.rig.sm.watchdog_ms * 1e-3,
+                          command_limits_v=(self.rig.u_min, self.rig.u_max),
+                          noise_std_m=self.noise_std_m, carried=self._carried)
+
+    def _carried(self, upper_v: float) -> float:
+        """`upper_v` as the rig gets it: exactly (a subclass may model a wire's rounding)."""
+        return upper_v
+
+    def _rig_report(self) -> dict[str, Any]:
         """The rig's side of the run (the summary's `rig`, the same keys as a wire rig's)."""
         return rig_summary(protocol=f"{PROTOCOL_VERSION}.{PROTOCOL_VERSION_MINOR}",
                            **self.rig.summary())
+
+    def _settings(self) -> dict[str, Any]:
+        return settings(seed=self.seed, noise_std_m=self.noise_std_m, free_run=self.free_run,
+                        model_latency=self.model_latency)
+
+    def _arrays(self) -> dict[str, Any]:
+        """The rig's own per-cycle record (`rig_*`: what the coils really got)."""
+        return {f"rig_{k}": v for k, v in self.rig.record.arrays().items()}
 
     def truth(self) -> tuple[float, float] | None:
         rig = self.rig
@@ -268,3 +232,75 @@ class VirtualTransport(Transport):
         t = time.monotonic_ns() - t0 if t0 else 0
         self._command(cmd.upper_v, cmd.lower_v, cmd.enable, t,
                       None if self.model_latency else self.rig.t_ns)
+
+
+@dataclass(frozen=True)
+class VirtualOptions:
+    """The virtual rig's own options (`VirtualTransport`'s arguments of the same meaning)."""
+
+    seed: int = option("--seed", 0)
+    noise_std: float | None = option("--noise-std")
+    free_run: bool = option("--free-run", False)
+    rig_watchdog_ms: int | None = option("--rig-watchdog-ms")
+    rig_watchdog: str = option("--rig-watchdog", "observe")
+    model_latency: bool = option("--model-latency", False)
+    rig_plant: Path | None = option("--rig-plant")
+
+
+class VirtualFactory(BackendFactory):
+    """The virtual rig from the command line (moteus's transport_factory shape)."""
+
+    name = "virtual"
+    options = VirtualOptions
+
+    @classmethod
+    def add_args(cls, parser: argparse.ArgumentParser) -> None:
+        group = cls.group(parser)
+        off = argparse.SUPPRESS  # the defaults are VirtualOptions' (transport.factory)
+        group.add_argument("--noise-std", metavar="M", default=off, type=non_negative_float,
+                           help="sensor noise std [m] (default: the plant config's)")
+        group.add_argument("--seed", metavar="N", type=bounded_int(0), default=off,
+                           help="sensor noise seed (default: 0, as `simulate`)")
+        group.add_argument("--free-run", action="store_true", default=off,
+                           help="advance the plant one period per cycle, as fast as possible "
+                                "(tests, batch work; no real-time set-up)")
+        group.add_argument("--rig-watchdog-ms", metavar="MS", default=off,
+                           type=bounded_int(WATCHDOG_MIN_MS, WATCHDOG_MAX_MS),
+                           help="the virtual rig's command watchdog (default: 5 ms, as "
+                                "firmware_protocol/SPEC.md; benchmarks that must survive host "
+                                "stalls set it longer)")
+        group.add_argument("--rig-watchdog", choices=WATCHDOG_MODES, default=off,
+                           help="observe (default): a host stall longer than the rig's "
+                                "watchdog is counted and reported (a physical rig would have "
+                                "cut the coils) and the run goes on; enforce: the virtual "
+                                "rig cuts the coils and faults, as the firmware does "
+                                "(--inject host-stall@N always enforces)")
+        group.add_argument("--model-latency", action="store_true", default=off,
+                           help="a command changes the coil voltage when it is written, so "
+                                "the host's read and compute time delay it as on a rig "
+                                "(default: from the sample instant of the frame it answers, "
+                                "the simulator's zero-order hold)")
+        group.add_argument("--rig-plant", metavar="CONFIG", type=config_file("rigs", "plant"),
+                           default=off,
+                           help=config_help("the plant the disc obeys: a plant config plus "
+                                            "optional 'coil: {tau_s}' (lag of the effective "
+                                            "input) and 'disturbance: {force_n}' (a constant "
+                                            "force along +x1); its sensor section is the "
+                                            "rig's (default: --plant itself, which stays the "
+                                            "controller's and estimator's model)",
+                                            "rigs", "plant"))
+
+    @classmethod
+    def create(cls, options: VirtualOptions, context: LinkContext) -> VirtualTransport:
+        """The rig of `options`; a --rig-plant that does not load is a ConfigError (exit 2);
+        its record sized for the run (with room for the cycles past the loop's end); a
+        host-stall drill tests the firmware's watchdog: it acts from the drill's frame."""
+        if context.plant is None:
+            raise ValueError("the virtual transport needs a plant config")
+        rig_plant = None if options.rig_plant is None else load_rig_plant(options.rig_plant)
+        return VirtualTransport(context.plant, context.period_s, options.seed,
+                                options.noise_std, options.free_run,
+                                parse_injections(context.inject), options.model_latency,
+                                options.rig_watchdog_ms, rig_plant=rig_plant,
+                                watchdog=options.rig_watchdog, drill_at=context.drill_at,
+                                record_rows=context.n_slots + RECORD_MARGIN_ROWS)

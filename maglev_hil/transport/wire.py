@@ -10,8 +10,8 @@ control process keeps its one Python thread (the loop's).
 Connect (`open`): GetVersion (SPEC §5, host: 20 ms per try, 3 tries); a major mismatch
 either way is a `TransportOpenError` naming both versions, and so is a rig that answers in
 protocol 1.x framing. The rig's state and faults come with the reply. Arm: SetWatchdog while
-the rig is IDLE (the host's `watchdog_s` is then what the rig enforces), Arm with this host's
-tag, and the session of the reply for every command after it; a rig armed by another host
+the rig is IDLE (the host's `traits.watchdog_s` is then what the rig enforces), Arm with this
+host's tag, and the session of the reply for every command after it; a rig armed by another host
 refuses (REFUSED, state ARMED: one line). Then the phase: the loop starts its absolute
 deadlines one period after `arm` returns, so `arm` returns when those deadlines fall just
 before the rig's frames arrive (16 armed frames answered with disabled commands, their
@@ -40,18 +40,21 @@ against the host's, a position step beyond the envelope's speed).
 What the host checks at arm (docs/rig.md): SetWatchdog answered OK with the value asked for;
 the Status round sent after its reply and the one sent after the Arm reply (the protocol
 has no Status request; a round comes every 100 ms): page 3's watchdog in force is the one
-asked for, page 5's overvoltage limit admits `max_command_v` (none configured: a warning in
-`warnings`), and the rig's frame period (its timestamps) is the host's. Any failure after
+asked for, page 5's overvoltage limit admits `arm`'s max_command_v (none configured: a warning
+`arm` returns), and the rig's frame period (its timestamps) is the host's. Any failure after
 the Arm was sent (no reply, a garbled one, a check after it) is followed by Disarm at once,
 unless the rig was armed by another host before the Arm went out (`_disarm_failed_arm`).
 """
 
 from __future__ import annotations
 
+import argparse
 import contextlib
+import math
 import time
 from abc import abstractmethod
 from collections import Counter
+from dataclasses import dataclass
 from typing import Any
 
 from firmware_protocol import OVERVOLTAGE_NONE, STATUS_PERIOD_MS
@@ -86,6 +89,7 @@ from maglev_hil.link.watchdog import watchdog_ms_for
 from maglev_hil.transport.base import (
     DriveCommand,
     LinkLostError,
+    LinkTraits,
     RigInfo,
     SensorSample,
     Transport,
@@ -93,6 +97,7 @@ from maglev_hil.transport.base import (
     TransportOpenError,
     rig_summary,
 )
+from maglev_hil.transport.factory import LinkContext, option
 from maglev_hil.transport.plausibility import Bounds, FrameChecks, period_error
 
 #: SPEC §5, host: a Control request is retried after 20 ms without a reply, 3 tries in all.
@@ -113,6 +118,45 @@ _REBASE_FRAMES = 3  # frames in a row this late: the latency itself changed
 _FAR = 1 << 62
 _SENSOR, _REPLY, _STATUS = (int(MsgType.SENSOR_FRAME), int(MsgType.CONTROL_REPLY),
                             int(MsgType.STATUS))
+
+
+@dataclass(frozen=True)
+class WireOptions:
+    """The options every wire backend shares (the rest of `WireTransport`'s arguments)."""
+
+    watchdog_ms: int | None = option("--watchdog-ms")
+    reply_timeout_ms: int | None = option("--reply-timeout-ms")
+
+
+def add_wire_args(parser: argparse.ArgumentParser) -> None:
+    """Declare `WireOptions` once, in their own group: the second wire backend to ask finds
+    them declared (moteus's tolerance of a shared option) and its empty group is not shown."""
+    group = parser.add_argument_group("--transport can, serial")
+    try:
+        group.add_argument("--watchdog-ms", metavar="MS", default=argparse.SUPPRESS,
+                           type=bounded_int(WATCHDOG_MIN_MS, WATCHDOG_MAX_MS),
+                           help="the watchdog the host asks the rig for before arming "
+                                "(SetWatchdog; default: 5 ms, or two periods if longer); the "
+                                "safety config's sensor timeout must fit inside it. The host "
+                                "arms only if the rig answers OK and its Status pages (after "
+                                "SetWatchdog and after Arm) show this watchdog in force and an "
+                                "overvoltage limit at or above the safety limits (docs/rig.md)")
+    except argparse.ArgumentError:
+        return
+    group.add_argument("--reply-timeout-ms", metavar="MS", default=argparse.SUPPRESS,
+                       type=bounded_int(1, 1000),
+                       help="how long the host waits for each reply to a control request "
+                            "(GetVersion, SetWatchdog, Arm: 3 tries each; default: "
+                            f"{CONTROL_TIMEOUT_S * 1e3:g} ms, SPEC §5). Longer for a rig "
+                            "that answers late: an emulated one on a loaded machine "
+                            "(QEMU, docs/firmware.md)")
+
+
+def real_time_only(name: str, context: LinkContext) -> None:
+    """A real rig's faults are injected at the rig, not by the host: ValueError (exit 2)."""
+    if context.inject:
+        raise ValueError(f"--inject {context.inject[0]}: a {name} rig's faults are injected "
+                         "at the rig (maglev-hil rig --inject ...), not by the host")
 
 
 def driver_bounds(plant: Any) -> tuple[float, float] | None:
@@ -143,9 +187,6 @@ class WireTransport(Transport):
     #: Where the link goes, for messages ("serial /dev/pts/3", "can slcan:/dev/pts/4 node 1")
     where = "wire"
 
-    #: A CoilCommand carries the voltage in 1 mV counts (SPEC §1): `_carried` rounds so
-    command_resolution_v = VOLTAGE_STEP_V
-
     def __init__(self, period_s: float = 1e-3, codec: HostCodec | None = None,
                  watchdog_ms: int | None = None,
                  command_limits_v: tuple[float, float] | None = None,
@@ -157,12 +198,11 @@ class WireTransport(Transport):
         self.period_ns = round(period_s * 1e9)
         self.codec = codec if codec is not None else HostCodec()
         self.watchdog_ms = watchdog_ms_for(period_s) if watchdog_ms is None else watchdog_ms
-        self.watchdog_s = self.watchdog_ms * 1e-3
         #: each control request's wait for its reply (SPEC §5: 20 ms), per try
         self.reply_timeout_s = (CONTROL_TIMEOUT_S if reply_timeout_ms is None
                                 else reply_timeout_ms * 1e-3)
-        if command_limits_v is not None:  # the rig driver's bounds, as the host knows them
-            self.command_limits_v = command_limits_v
+        #: the rig driver's bounds, as the host knows them
+        self.command_limits_v = command_limits_v
         self.rig_version: tuple[int, int] | None = None
         self.rig_state = _IDLE
         self.rig_faults = 0
@@ -192,31 +232,6 @@ class WireTransport(Transport):
         self._behind_rx = 0  # (each received on its own, not in one burst after a host stall)
         self._page_n = [0] * 16  # Status pages received, by page (freshness marks)
         self._collected: list[tuple[int, int]] | None = None  # (seq, rig us) while arming
-
-    @staticmethod
-    def add_wire_arguments(group: Any) -> None:
-        """The options every wire backend shares, declared once on the parser and listed in
-        each backend's group (so each backend owns them)."""
-        existing = [group._option_string_actions.get(f)
-                    for f in ("--watchdog-ms", "--reply-timeout-ms")]
-        if existing[0] is not None:
-            group._group_actions.extend(a for a in existing if a is not None)
-            return
-        group.add_argument("--watchdog-ms", metavar="MS", default=None,
-                           type=bounded_int(WATCHDOG_MIN_MS, WATCHDOG_MAX_MS),
-                           help="the watchdog the host asks the rig for before arming "
-                                "(SetWatchdog; default: 5 ms, or two periods if longer); the "
-                                "safety config's sensor timeout must fit inside it. The host "
-                                "arms only if the rig answers OK and its Status pages (after "
-                                "SetWatchdog and after Arm) show this watchdog in force and an "
-                                "overvoltage limit at or above the safety limits (docs/rig.md)")
-        group.add_argument("--reply-timeout-ms", metavar="MS", default=None,
-                           type=bounded_int(1, 1000),
-                           help="how long the host waits for each reply to a control request "
-                                "(GetVersion, SetWatchdog, Arm: 3 tries each; default: "
-                                f"{CONTROL_TIMEOUT_S * 1e3:g} ms, SPEC §5). Longer for a rig "
-                                "that answers late: an emulated one on a loaded machine "
-                                "(QEMU, docs/firmware.md)")
 
     # -- backend hooks ---------------------------------------------------------------------
     @abstractmethod
@@ -364,12 +379,12 @@ class WireTransport(Transport):
                                  f"(Status page 3, {when}), not the {asked} ms asked for "
                                  "(another host's SetWatchdog?); not arming")
         ov = st.get("overvoltage_mv")
-        need = self.max_command_v
+        need = self._max_command_v
         if ov == OVERVOLTAGE_NONE:
             line = (f"{self.where}: the rig reports no overvoltage limit (Status page 5): "
                     "nothing on the rig stops a command beyond the host's safety limits")
-            if line not in self.warnings:
-                self.warnings.append(line)
+            if line not in self._warnings:
+                self._warnings.append(line)
         elif ov is not None and need is not None and round(need * 1000) > ov:
             raise TransportError(f"{self.where}: the rig's overvoltage limit is {ov / 1000:g} V "
                                  f"(Status page 5, {when}), below the safety limit "
@@ -546,9 +561,13 @@ class WireTransport(Transport):
         self._link_send(self.codec.coil_command(cmd.seq, cmd.upper_v, cmd.lower_v,
                                                 cmd.enable))
 
-    def _carried(self, upper_v: float) -> float:
-        """The voltage as the CoilCommand carries it: the codec's own encoding, read back."""
-        return volts_on_wire(upper_v)
+    def _traits(self) -> LinkTraits:
+        # a CoilCommand carries the voltage in 1 mV counts (SPEC §1): the codec's own
+        # encoding, read back, is what the rig gets
+        limits = self.command_limits_v
+        return LinkTraits(watchdog_s=self.watchdog_ms * 1e-3,
+                          command_resolution_v=VOLTAGE_STEP_V, carried=volts_on_wire,
+                          command_limits_v=(-math.inf, math.inf) if limits is None else limits)
 
     # -- the machinery -----------------------------------------------------------------------
     def _request(self, req: Any, timeout_s: float | None = None,
@@ -679,7 +698,7 @@ class WireTransport(Transport):
         faults = self.rig_faults if status & STATUS_FAULTED else 0
         self._fresh = SensorSample(seq & 0xFFFF, t_us, x1, x1b, status, faults, rx_ns)
 
-    def rig_report(self) -> dict[str, Any]:
+    def _rig_report(self) -> dict[str, Any]:
         """The rig as the link reported it: version, state, faults, its Status pages (the
         summary's `rig`, the same keys as the virtual rig's; what the pages did not say is
         None). A real rig's watchdog always acts."""
