@@ -11,7 +11,7 @@ Both modes run the same sampled-data loop; per sample k:
 The command is what the rig's coil gets: rounded to the link's step
 (``RunSpec.command_resolution_v``: 0, carried exactly as the virtual rig does, or 1e-3 V, a
 CoilCommand's 1 mV on a serial or CAN link) and clamped to the rig's input bounds, as the main
-job's loop tells its estimator (`transport.Transport.applied_voltage`).
+job's loop tells its estimator (`transport.LinkTraits.applied_voltage`).
 
 * ``sampled``: T is the controller period (1 ms), the rig's situation.
 * ``continuous``: the paper's continuous-time simulations. The closed loop is integrated by the

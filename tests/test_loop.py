@@ -21,8 +21,8 @@ from maglev_hil.records import FLAG_FINAL, FLAG_FRAME
 from maglev_hil.safety import SafetyConfig, Supervisor
 from maglev_hil.scheduler import Scheduler
 from maglev_hil.sim import RunSpec, simulate
-from maglev_hil.transport import LinkLostError, TransportOptions, create_transport
-from maglev_hil.transport.virtual import VirtualTransport
+from maglev_hil.transport import LinkContext, LinkLostError, create_transport
+from maglev_hil.transport.virtual import VirtualOptions, VirtualTransport
 
 PERIOD_NS = 1_000_000
 
@@ -203,8 +203,8 @@ def test_a_dead_logging_process_costs_rows_not_the_run():
 
 def _loop(plant_cfg, name: str, n: int, seed: int = 0) -> tuple[ControlLoop, Rows]:
     cc = load_controller(CONFIG_DIR / "controllers" / f"{name}.yaml")
-    tr = create_transport("virtual", TransportOptions(plant=plant_cfg, seed=seed,
-                                                      free_run=True))
+    tr = create_transport("virtual", VirtualOptions(seed=seed, free_run=True),
+                          LinkContext(plant=plant_cfg))
     tr.open()
     tr.arm()
     mem = Rows()
@@ -252,8 +252,8 @@ def test_stop_request_ends_the_run_with_the_safe_command(plant_cfg):
 @pytest.mark.parametrize("inject, first", [("stuck@500", 500), ("knock@300", 300)])
 def test_free_run_slots_count_the_cycles_when_a_fault_stops_it(plant_cfg, inject, first):
     cc = load_controller(CONFIG_DIR / "controllers" / "ppi.yaml")
-    tr = create_transport("virtual", TransportOptions(plant=plant_cfg, free_run=True,
-                                                      inject=(inject,)))
+    tr = create_transport("virtual", VirtualOptions(free_run=True),
+                          LinkContext(plant=plant_cfg, inject=(inject,)))
     tr.open()
     tr.arm()
     sup = Supervisor(SafetyConfig())
@@ -516,7 +516,8 @@ def test_the_estimator_is_told_the_command_clamped_to_the_rigs_bounds(plant_cfg,
                                                                     u_min=0.005, u_max=0.05))
     cc = load_controller(CONFIG_DIR / "controllers" / "ppi.yaml")
     tr = VirtualTransport(plant_cfg, free_run=True, rig_plant=rig)
-    assert tr.command_resolution_v == 0.0 and tr.command_limits_v == (0.005, 0.05)
+    assert tr.traits.command_resolution_v == 0.0
+    assert tr.traits.command_limits_v == (0.005, 0.05)
     tr.open()
     tr.arm()
     est = _Told(build_estimator(cc, plant_cfg))
@@ -558,15 +559,15 @@ def test_over_a_pty_the_estimator_is_told_the_command_as_the_wire_carries_it(pla
 
     from maglev_hil.link.codec import volts_on_wire
     from maglev_hil.rig.ports import SerialPort
-    from maglev_hil.transport.serial import SerialTransport
+    from maglev_hil.transport.serial import SerialFactory, SerialOptions
 
     cc = load_controller(CONFIG_DIR / "controllers" / "ppi.yaml")
     cc = dataclasses.replace(cc, gains=dataclasses.replace(cc.gains, k1=1.0, k2=1.0, k3=0.01))
     with RigThread(SerialPort(None), plant=resting_rig_cfg, watchdog_ms=250) as rig:
-        tr = SerialTransport.from_options(TransportOptions(plant=plant_cfg,
-                                                           url=rig.port.path),
-                                          watchdog_ms=250)
-        assert tr.command_resolution_v == 1e-3 and tr.command_limits_v == (-10.0, 10.0)
+        tr = SerialFactory.create(SerialOptions(port=rig.port.path, watchdog_ms=250),
+                                  LinkContext(plant=plant_cfg))
+        assert tr.traits.command_resolution_v == 1e-3
+        assert tr.traits.command_limits_v == (-10.0, 10.0)
         tr.open()
         tr.arm()
         est = _Told(build_estimator(cc, plant_cfg))

@@ -17,27 +17,31 @@ from maglev_hil.link.watchdog import watchdog_ms_for
 from maglev_hil.sim import RunSpec, simulate
 from maglev_hil.transport import (
     PROTOCOL_VERSION,
+    LinkContext,
     TransportClosedError,
     TransportError,
-    TransportOptions,
     UnknownTransportError,
     create_transport,
     make_drive,
 )
-from maglev_hil.transport.virtual import VirtualTransport
+from maglev_hil.transport.virtual import VirtualOptions, VirtualTransport
 
 WATCHDOG = int(Fault.WATCHDOG)
 
 
-def _virtual(plant_cfg, **kw) -> VirtualTransport:
-    t = create_transport("virtual", TransportOptions(plant=plant_cfg, **kw))
+def _virtual(plant_cfg, period_s: float = 1e-3, inject: tuple[str, ...] = (),
+             **kw) -> VirtualTransport:
+    """The virtual rig as the main job builds it: its factory, its options, the run's
+    context."""
+    t = create_transport("virtual", VirtualOptions(**kw),
+                         LinkContext(period_s, plant_cfg, inject))
     assert isinstance(t, VirtualTransport)
     return t
 
 
 def test_registry_unknown_name_is_a_usage_error():
     with pytest.raises(UnknownTransportError, match="unknown transport 'serial9'.*virtual"):
-        create_transport("serial9", TransportOptions())
+        create_transport("serial9", VirtualOptions(), LinkContext())
 
 
 def test_closed_transport_refuses_io_and_close_is_idempotent(plant_cfg):
@@ -48,16 +52,15 @@ def test_closed_transport_refuses_io_and_close_is_idempotent(plant_cfg):
     assert info.protocol_version == PROTOCOL_VERSION
     t.close()
     t.close()
-    assert not t.is_open
     with pytest.raises(TransportClosedError):
         t.write(make_drive(0, 1.0))
 
 
 def test_context_manager_closes(plant_cfg):
     with _virtual(plant_cfg, free_run=True) as t:
-        assert t.is_open
         assert t.read(0) is not None
-    assert not t.is_open
+    with pytest.raises(TransportClosedError):
+        t.read(0)
 
 
 def test_frames_carry_seq_rig_time_and_status(plant_cfg):
@@ -183,8 +186,10 @@ def test_the_support_is_never_above_the_set_point(plant_cfg):
 
 
 def test_frames_carry_the_rigs_state_and_the_rig_is_exposed(plant_cfg):
-    with _virtual(plant_cfg, free_run=True) as t:
-        assert t.info.status == STATUS_UPPER_VALID and t.rig.sm.connected  # valid, not armed
+    t = _virtual(plant_cfg, free_run=True)
+    info = t.open()
+    with t:
+        assert info.status == STATUS_UPPER_VALID and t.rig.sm.connected  # valid, not armed
         t.arm()
         f = t.read(0)
         t.write(make_drive(f.seq, 0.2))
@@ -243,7 +248,7 @@ def test_an_observing_watchdog_counts_a_silence_and_holds_the_voltage(plant_cfg)
         # a silence that the session's end cuts short is counted too
         for _ in range(6):
             t.read(0)
-        t.disarm()
+        t.close()
         assert t.rig.summary()["host_stalls"]["count"] == 2
         assert sm.state is RigState.IDLE
 

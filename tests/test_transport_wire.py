@@ -16,14 +16,14 @@ from maglev_hil.link.codec import HostCodec, RigCodec
 from maglev_hil.link.status import STATUS_FAULTED
 from maglev_hil.rig.ports import CanBusPort, SerialPort
 from maglev_hil.transport import (
+    LinkContext,
     TransportError,
     TransportOpenError,
-    TransportOptions,
     make_drive,
-    transport_class,
+    transport_factory,
 )
 from maglev_hil.transport.can import CanTransport
-from maglev_hil.transport.serial import SerialTransport
+from maglev_hil.transport.serial import SerialOptions, SerialTransport
 
 MS = 1_000_000
 #: A watchdog the test process's two threads cannot trip on a loaded machine (this file
@@ -136,11 +136,11 @@ def test_a_host_of_another_major_is_refused_by_the_rig_in_one_line():
 
 
 def test_the_serial_backend_refuses_host_side_injections_and_needs_a_port():
-    cls = transport_class("serial")
+    factory = transport_factory("serial")
     with pytest.raises(ValueError, match="injected at the rig"):
-        cls.from_options(TransportOptions(url="loop://", inject=("stuck@5",)))
+        factory.create(SerialOptions(port="loop://"), LinkContext(inject=("stuck@5",)))
     with pytest.raises(ValueError, match="--port"):
-        cls.from_options(TransportOptions())
+        factory.create(SerialOptions(), LinkContext())
 
 
 # -- CAN --------------------------------------------------------------------------------------
@@ -276,7 +276,9 @@ def test_a_latched_fault_is_cleared_on_request_and_the_rig_arms_again():
         assert info.status & STATUS_FAULTED and info.fault_code == Fault.BAD_STREAM
         with pytest.raises(TransportError, match="faulted.*bad stream"):
             t.arm()
-        t.clear_fault()
+        t.close()
+        again = t.open(clear_fault=True)  # the status at connect, then ClearFault
+        assert again.status & STATUS_FAULTED and again.fault_code == Fault.BAD_STREAM
         t.arm()
         got = _frames(t, 15)
         assert len(got) == 15 and all(s.armed and not s.faulted for s in got)

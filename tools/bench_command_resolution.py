@@ -17,7 +17,7 @@ error as an unexplained acceleration. Per seed, side by side on this machine:
   exact       the same simulation with commands carried exactly (the virtual rig's)
   loop, told  the main job's loop in free-run on a virtual rig that rounds each command to
               1 mV as the wire does, its estimator told the command as the wire carries it
-              (`Transport.applied_voltage`, as over the link) or the unrounded command (what
+              (`LinkTraits.applied_voltage`, as over the link) or the unrounded command (what
               the loop told it before the fix): the rounding's cost without any timing
 
 and the link's figure as a ratio of the in-process one. `--host-tree DIR[,DIR...]` runs the
