@@ -12,12 +12,14 @@ from pathlib import Path
 import pytest
 from loop_helpers import build_parser, run_job
 
+from firmware_protocol import RigState
 from maglev_hil import exitcodes
 from maglev_hil.config import CONFIG_DIR
 from maglev_hil.transport import (
     BACKENDS,
     LinkContext,
     Transport,
+    TransportError,
     TransportOpenError,
     transport_factory,
 )
@@ -171,11 +173,25 @@ class _Unplugged(VirtualTransport):
         raise OSError("[Errno 5] Input/output\nerror")
 
 
-def test_a_drivers_error_at_open_is_wrapped_once_in_one_line(plant_cfg):
+class _BadArmReply(VirtualTransport):
+    def _arm(self, timeout_s):
+        super()._arm(timeout_s)
+        raise ValueError("reply field out of range")
+
+
+def test_a_drivers_error_at_open_or_arm_is_wrapped_once_in_one_line(plant_cfg):
     with pytest.raises(TransportOpenError) as err:
         _Unplugged(plant_cfg).open()
     assert str(err.value) == "virtual: [Errno 5] Input/output error"
     assert isinstance(err.value.__cause__, OSError)
+    t = _BadArmReply(plant_cfg, free_run=True)
+    t.open()
+    with pytest.raises(TransportError) as arm_err:  # exit 4 in the main job, not a traceback
+        t.arm()
+    assert str(arm_err.value) == "virtual: reply field out of range"
+    assert t.rig.sm.state is RigState.ARMED
+    t.close()  # what the main job does next: the rig is disarmed
+    assert t.rig.sm.state is RigState.IDLE
 
 
 def test_no_code_reads_argparse_internals_or_branches_on_a_backends_type():

@@ -282,7 +282,8 @@ class Transport(ABC):
         a wire transport refuses to arm a rig whose overvoltage limit is below it."""
         self._check_open()
         self._max_command_v = max_command_v
-        self._arm(timeout_s)
+        with error_check(TransportError, self.name):  # the caller's close() then disarms
+            self._arm(timeout_s)
         return tuple(self._warnings)
 
     def close(self) -> None:
