@@ -23,9 +23,9 @@ from maglev_hil.transport import (
     TransportOpenError,
     transport_factory,
 )
-from maglev_hil.transport.base import RIG_SUMMARY_KEYS, SETTING_KEYS, LinkTraits
 from maglev_hil.transport.can import CanOptions
 from maglev_hil.transport.factory import flag_of
+from maglev_hil.transport.report import RIG_SUMMARY_KEYS, SETTING_KEYS, LinkTraits
 from maglev_hil.transport.serial import SerialOptions
 from maglev_hil.transport.virtual import VirtualOptions, VirtualTransport
 
