@@ -1,7 +1,8 @@
 #!/usr/bin/env python3
 """The config and recording-settings fuzz of tests/test_fuzz_inputs.py, run longer: the same
 properties with more drawn examples per property, and its figures printed (cases tried, the
-slowest load in CPU and wall time, tracebacks).
+slowest load in CPU and wall time, tracebacks). The fixed grid of hostile values per key
+does not depend on the number of examples: the suite runs it, this tool does not.
 
     python tools/fuzz_inputs.py [--examples 2000]
 """
@@ -32,6 +33,7 @@ def main() -> int:
     args = p.parse_args()
     env = {**os.environ, "MAGLEV_FUZZ_EXAMPLES": str(args.examples)}
     return subprocess.run([sys.executable, "-m", "pytest", "-q", "-s", "-p", "no:cacheprovider",
+                           "-k", "not test_every_numeric_key_against_the_hostile_values",
                            str(ROOT / "tests" / "test_fuzz_inputs.py")], cwd=ROOT,
                           env=env).returncode
 
