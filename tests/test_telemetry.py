@@ -11,7 +11,7 @@ import pytest
 
 from maglev_hil import records
 from maglev_hil.records import FLAG_FINAL, FLAG_FRAME
-from maglev_hil.telemetry import TelemetryOptionError, layout, outputs
+from maglev_hil.telemetry import TelemetryOptionError, layout, outputs, plots
 from maglev_hil.telemetry import sink as sink_mod
 from maglev_hil.telemetry.options import parse_record, parse_rerun
 
@@ -132,11 +132,88 @@ def test_period_error_follows_from_slots_and_latencies():
     assert not free.period_error(b)[0].any()
 
 
+def test_every_late_wake_up_is_an_event_and_a_deadline_marker():
+    b = _block()
+    b["wake_latency_ns"][4] = 5_200_000  # 5.2 ms late, no slot skipped after it
+    ev = layout.Deriver(1_000_000).events(b)
+    late = [e for e in ev if e.text.startswith("late wake-up")]
+    assert [(e.cycle, e.text, e.marker) for e in late] == [
+        (4, "late wake-up: 5.200 ms after its deadline (cycle 4)", "deadline")]
+    assert {e.marker for e in ev if "deadline missed" in e.text} == {"deadline"}
+    assert [e.cycle for e in ev if e.marker == "fault"] == [6]
+    assert [e.cycle for e in ev if e.marker == "disarm"] == [7, 8]  # coils off, the end
+    assert not [e for e in layout.Deriver(1_000_000, free_run=True).events(b)
+                if e.marker == "deadline"]  # free-run has no deadline
+
+
 def test_every_record_field_is_in_the_recording_under_its_name():
     assert set(layout.RECORD_FIELDS) | {layout.CYCLE} == set(records.NAMES)
-    plotted = {p.rsplit("/", 1)[1] for p in layout.plotted_entities()}
-    assert plotted <= set(records.NAMES) | {"setpoint_m", "period_error_ns", "frame",
-                                            "slots_skipped"}
+
+
+def test_each_plot_is_one_entity_of_its_series_in_engineering_units():
+    b = _block()
+    b["y_m"] = np.linspace(-5e-3, 0, b.size)
+    b["u_cmd_v"] = 1.25
+    ok, err = layout.Deriver(1_000_000).period_error(b)
+    vals = plots.Plotter(plots.Limits(-10.0, 10.0, 0.01, 4e-6, 1_000_000)).values(b, ok, err)
+    assert set(vals) == {p.entity for p in plots.PLOTS} - {plots.RESIDUAL.entity}
+    for p in plots.PLOTS:
+        if p.entity in vals:
+            assert vals[p.entity][1].shape[1] == len(p.series), p
+    mask, pos = vals[plots.POSITION.entity]
+    assert mask is None and np.array_equal(pos[:, 0], b["y_m"] * 1e6)  # µm
+    assert pos[:, 3].tolist() == [0.0] * b.size  # the set point on every row
+    assert pos[:, 4].tolist() == [-10_000.0] * b.size and pos[0, 5] == 10_000.0
+    volt = vals[plots.VOLTAGE.entity][1]
+    assert volt[0, 1] == 1250.0 and (volt[0, 2], volt[0, 3]) == (-10_000.0, 10_000.0)  # mV
+    tmask, timing = vals[plots.TIMING.entity]
+    assert tmask.tolist() == [True] * 8 + [False]  # the final row is not a cycle
+    assert timing[:, 0].tolist() == [10.0, 20.0, 30.0, 40.0, 50.0, 60.0, 70.0, 80.0]  # µs
+    assert timing[:, 4].tolist() == [1000.0] * 8  # the deadline
+    assert timing[3, 3] == 1010.0 and np.isnan(timing[0, 3])  # period error where it exists
+
+
+def test_the_residual_starts_once_x1_has_settled_with_its_running_sigma():
+    n = plots.SETTLE_ROWS + 50
+    x1 = np.full(n, 20e-6)
+    x1[:10] = -3e-3  # the transient
+    x1[plots.SETTLE_ROWS + 10:] = [30e-6, 10e-6] * 20
+    b = records.build(n, cycle=np.arange(n), slot=np.arange(n), t_s=np.arange(n) * 1e-3,
+                      y_m=x1, flags=FLAG_FRAME)
+    p = plots.Plotter(plots.Limits(noise_std_m=4e-6))
+    got = {}
+    for part in (b[:60], b[60:]):  # across blocks
+        ok, err = layout.Deriver(1_000_000).period_error(part)
+        got[part[0]["cycle"]] = p.values(part, ok, err).get(plots.RESIDUAL.entity)
+    mask, res = got[60]
+    settled = 10 + plots.SETTLE_ROWS  # the first row after SETTLE_ROWS inside the band
+    assert np.flatnonzero(mask)[0] == settled - 60 and got[0] is None
+    tail = x1[settled:] * 1e6
+    assert np.allclose(res[:, 0], tail)
+    assert np.isclose(res[-1, 2] - res[-1, 1], 2 * np.std(tail, ddof=1))  # mean ± σ
+    assert res[0, 3:].tolist() == [-4.0, 4.0]  # the sensor's noise, µm
+
+
+def test_the_live_envelope_keeps_every_extreme_at_a_fifth_of_the_points():
+    rng = np.random.default_rng(1)
+    v = rng.normal(size=(95, 3))
+    v[17, 1] = np.nan
+    rows, env = plots.envelope(v, 10)
+    assert rows.tolist() == sorted(rows.tolist()) and rows.size == 20  # 10 buckets, 2 each
+    for k, start in enumerate(range(0, 95, 10)):
+        part = v[start:start + 10]
+        assert np.array_equal(env[2 * k], np.nanmin(part, axis=0))
+        assert np.array_equal(env[2 * k + 1], np.nanmax(part, axis=0))
+    one_row = plots.envelope(v[:21], 10)[0]
+    assert one_row.tolist() == [0, 9, 10, 19, 20]  # a one-row bucket is one point
+
+
+def test_rig_time_is_rounded_to_the_rigs_nanosecond_not_truncated():
+    t_ns = np.arange(20_001, dtype=np.int64) * 1_000_000
+    t_s = (t_ns // 1000) * 1e-6  # as the loop makes it from the frame's µs
+    assert (np.floor(t_s * 1e9).astype(np.int64) != t_ns).mean() > 0.2  # what truncation did
+    assert np.array_equal(layout.rig_time_ns(t_s), t_ns)
+    assert layout.rig_time_ns(np.array([np.nan])).tolist() == [0]
 
 
 def test_the_blueprints_build():

@@ -1,15 +1,24 @@
-"""The default Rerun blueprint: position against the set point, coil voltages, velocity,
-timing, the fault log and the run's configuration. Live outputs scroll (the last
-`window_s` of rig time); a recording shows the whole run. Imports Rerun: the logging
-process only."""
+"""The default Rerun blueprint: position against the set point and the envelope [µm], the
+residual after settling with ±σ and the sensor's noise [µm], the coil voltages and their
+limits [mV], timing against the deadline [µs], the event log; velocity, link, integrator,
+the configuration and the summary in tabs. Every time plot carries the fault, disarm and
+deadline-miss markers; legends sit in the corner the data leaves free. Live outputs scroll
+(the last `window_s` of rig time); a recording shows the whole run. Imports Rerun: the
+logging process only."""
 
 from __future__ import annotations
 
 from typing import Any
 
-from maglev_hil.telemetry import layout
+from maglev_hil.telemetry import layout, plots
 
 LIVE_WINDOW_S = 10.0
+#: Where each plot's legend goes: the corner its data leaves free (the step rises from
+#: below to the set point; the limits are the plots' outer lines).
+LEGEND = {plots.POSITION: "RightBottom", plots.RESIDUAL: "RightTop",
+          plots.VOLTAGE: "RightBottom", plots.TIMING: "RightTop"}
+#: Other entities drawn on a plot: the rig's own record (virtual rig).
+EXTRA = {plots.POSITION: ["plots/rig_position"], plots.VOLTAGE: ["plots/rig_voltage"]}
 
 
 def default_blueprint(live: bool, window_s: float = LIVE_WINDOW_S) -> Any:
@@ -20,33 +29,31 @@ def default_blueprint(live: bool, window_s: float = LIVE_WINDOW_S) -> Any:
         ranges = [rrb.VisibleTimeRange(
             layout.RIG_TIME, start=rrb.TimeRangeBoundary.cursor_relative(seconds=-window_s),
             end=rrb.TimeRangeBoundary.cursor_relative())]
+    markers = [f"/{m}" for m in layout.MARKERS.values()]
 
-    def plot(origin: str, name: str, contents: list[str] | None = None) -> Any:
-        kw: dict[str, Any] = {"origin": "/" if contents else f"/{origin}", "name": name}
-        if contents is not None:
-            kw["contents"] = contents
+    def plot(p: plots.Plot) -> Any:
+        contents = [f"/{p.entity}", *(f"/{e}" for e in EXTRA.get(p, []))]
+        if p in plots.TIME_PLOTS:
+            contents += markers
+        kw: dict[str, Any] = {"origin": "/", "contents": contents, "name": p.title,
+                              "plot_legend": rrb.PlotLegend(
+                                  getattr(rrb.components.Corner2D, LEGEND.get(p, "RightTop")),
+                                  visible=True)}
         if ranges is not None:
             kw["time_ranges"] = ranges
         return rrb.TimeSeriesView(**kw)
 
     return rrb.Blueprint(
         rrb.Horizontal(
+            rrb.Vertical(plot(plots.POSITION), plot(plots.RESIDUAL), plot(plots.VOLTAGE),
+                         row_shares=[1.5, 1.2, 1.2]),
             rrb.Vertical(
-                plot("position", "position x1 [m] vs set point"),
-                plot("voltage", "coil voltage [V]: controller, after safety (rig: on "
-                     "the coil)", ["/voltage/**", "/rig/upper_v"]),
-                plot("velocity", "velocity x2 [m/s]"),
-                row_shares=[2.0, 1.5, 1.0],
-            ),
-            rrb.Vertical(
-                plot("timing", "timing [ns]"),
+                plot(plots.TIMING),
                 rrb.TextLogView(origin=f"/{layout.EVENTS}", name="faults and events"),
                 rrb.Tabs(
+                    plot(plots.VELOCITY), plot(plots.LINK), plot(plots.INTEGRATOR),
                     rrb.TextDocumentView(origin=f"/{layout.CONFIG}", name="configuration"),
                     rrb.TextDocumentView(origin=f"/{layout.SUMMARY}", name="summary"),
-                    plot("controller", "integrator z"),
-                    plot("link", "link: sample used, slots skipped"),
-                    plot("state", "enable, fault"),
                 ),
                 row_shares=[1.2, 1.0, 1.2],
             ),

@@ -1,10 +1,9 @@
 """Where a run's record goes in a Rerun recording: entity paths, timelines, derived series and
 the event log. Pure numpy (no Rerun import): the writer and the reader share it.
 
-Every record field keeps its schema name (`records.FIELDS`): the plots are
-``GROUP/FIELD`` entities of `rr.Scalars`, and the whole record, verbatim in its own dtypes,
-is the `RECORD` entity (one `rr.AnyValues` component per field but ``cycle``, which is the
-cycle timeline). Derived series (not record fields) carry their unit in the name as well.
+The whole record, verbatim in its own dtypes and SI units, is the `RECORD` entity (one
+`rr.AnyValues` component per field but ``cycle``, which is the cycle timeline): what the
+readers use. The plots are a view of it in engineering units (`telemetry.plots`).
 """
 
 from __future__ import annotations
@@ -19,6 +18,8 @@ from maglev_hil.records import FLAG_FINAL, FLAG_FRAME, NAMES
 #: Timelines: the rig's time (a duration, from `t_s`) and the cycle index (a sequence).
 RIG_TIME = "rig_time"
 CYCLE = "cycle"
+#: The wall clock (a timestamp) of each cycle's wake-up: real-time runs only.
+WALL_TIME = "wall_time"
 
 #: The record, verbatim: every field but `cycle` (the timeline) as an AnyValues component.
 RECORD = "record"
@@ -32,8 +33,6 @@ SUMMARY = "summary"
 #: virtual rig's own record (``rig_*``, on its row index and its rig time).
 EXTRA_PREFIXES = ("timing", "rig")
 TIMING_RECORD = "timing_record"
-RIG_PLOTS = {"upper_v": "rig/upper_v", "x1_m": "rig/x1_m"}
-
 
 def extra_entity(prefix: str) -> str:
     return f"{prefix}_record"
@@ -44,33 +43,19 @@ def extra_row_timeline(prefix: str) -> str:
 #: Faults, state changes, deadline misses and missing samples as `rr.TextLog`.
 EVENTS = "events"
 
-#: The plotted record fields, by group (entity path = GROUP/FIELD).
-PLOTS: dict[str, tuple[str, ...]] = {
-    "position": ("y_m", "x1_hat_m", "x1_true_m"),
-    "velocity": ("x2_hat_mps", "x2_true_mps"),
-    "voltage": ("u_ctrl_v", "u_cmd_v"),
-    "controller": ("z",),
-    "timing": ("wake_latency_ns", "read_ns", "compute_ns"),
-    "state": ("enable", "fault"),
-}
-#: Derived series: the set point (x1 = 0), the period error (this wake-up's interval since
-#: the previous one minus T), whether a new sample was used, the slots skipped so far.
-SETPOINT = "position/setpoint_m"
-PERIOD_ERROR = "timing/period_error_ns"
-FRAME = "link/frame"
-SLOTS_SKIPPED = "link/slots_skipped"
-#: Timing fields are placeholders (0) in the final row: it is not a cycle.
-TIMING_GROUPS = frozenset({"timing"})
+#: Where the event markers are (`rr.Scalars` points at 0 on the time plots), by kind.
+MARKERS = {"fault": "markers/fault", "disarm": "markers/disarm",
+           "deadline": "markers/deadline"}
+#: The rig's own record (virtual rig: what the coil really got), in the plots' units.
+RIG_PLOTS = {"upper_v": ("plots/rig_voltage", 1e3, "on the coil (rig)"),
+             "x1_m": ("plots/rig_position", 1e6, "true x1 (rig)")}
 
 
-def entity(group: str, name: str) -> str:
-    return f"{group}/{name}"
-
-
-def plotted_entities() -> list[str]:
-    """Every plotted entity path (record fields first, then the derived series)."""
-    return ([entity(g, f) for g, fs in PLOTS.items() for f in fs]
-            + [SETPOINT, PERIOD_ERROR, FRAME, SLOTS_SKIPPED])
+def rig_time_ns(t_s: np.ndarray | list[float]) -> np.ndarray:
+    """The rig-time timeline [ns]: t_s rounded to the nearest nanosecond, not truncated (a
+    float t_s is a hair below the rig's integer ns about a quarter of the time, and a
+    truncated timeline then misses the rig's own rows by 1 ns). NaN is 0."""
+    return np.rint(np.nan_to_num(np.asarray(t_s, np.float64)) * 1e9).astype(np.int64)
 
 
 @dataclass
@@ -79,6 +64,7 @@ class Event:
     t_s: float
     level: str  # Rerun's TextLog levels: INFO, WARN, ERROR
     text: str
+    marker: str | None = None  # a MARKERS kind: drawn on the time plots too
 
 
 @dataclass
@@ -115,11 +101,12 @@ class Deriver:
         return ok, err[ok]
 
     def events(self, block: np.ndarray) -> list[Event]:
-        """Coils enabled / disabled, a fault's first cycle, skipped slots, samples missing
-        and resumed, the final safe command."""
+        """Coils enabled / disabled, a fault's first cycle, skipped slots, every late
+        wake-up (later than one period after its deadline), samples missing and resumed,
+        the final safe command."""
         out: list[Event] = []
         prev = self._prev
-        for r in _interesting(block):
+        for r in _interesting(block, self.period_ns):
             cyc, slot, t_s = int(r[0]), int(r[1]), float(r[2])
             en, fault, flags = bool(r[-3]), int(r[-2]), int(r[-1])
             frame = bool(flags & FLAG_FRAME)
@@ -127,26 +114,29 @@ class Deriver:
             t = t_s if math.isfinite(t_s) else 0.0
             if (prev is None or en != prev[3]) and not final:
                 out.append(Event(cyc, t, "INFO", f"coils {'enabled' if en else 'disabled'}"
-                                 f" (cycle {cyc})"))
+                                 f" (cycle {cyc})", None if en else "disarm"))
             p_fault = 0 if prev is None else prev[4]
             if fault and fault != p_fault:
                 name = self.fault_names.get(fault, str(fault))
                 out.append(Event(cyc, t, "ERROR", f"fault {name} at cycle {cyc}, "
-                                 f"t = {t:.6f} s"))
+                                 f"t = {t:.6f} s", "fault"))
+            lat = int(r[NAMES.index("wake_latency_ns")])
+            if lat > self.period_ns and not final and not self.free_run:
+                out.append(Event(cyc, t, "WARN", f"late wake-up: {lat / 1e6:.3f} ms after "
+                                 f"its deadline (cycle {cyc})", "deadline"))
             if prev is not None and not final:
                 skipped = (slot - prev[1] - 1) if cyc == prev[0] + 1 else 0
                 if skipped > 0 and not self.free_run:
                     out.append(Event(cyc, t, "WARN", f"deadline missed: {skipped} slot(s) "
-                                     f"skipped before cycle {cyc}"))
+                                     f"skipped before cycle {cyc}", "deadline"))
                 if prev[5] and not frame:
                     out.append(Event(cyc, t, "WARN", f"no new sensor sample in cycle {cyc}"))
                 elif frame and not prev[5]:
                     out.append(Event(cyc, t, "INFO", f"sensor samples resumed at cycle {cyc}"))
             if final:
                 out.append(Event(cyc, t, "INFO", f"run ended after {cyc} cycles: safe "
-                                 "command written (0 V, disabled)"))
-            prev = (cyc, slot, int(r[NAMES.index("wake_latency_ns")]), en, fault,
-                    frame or final)
+                                 "command written (0 V, disabled)", "disarm"))
+            prev = (cyc, slot, lat, en, fault, frame or final)
         return out
 
     def advance(self, block: np.ndarray) -> None:
@@ -158,7 +148,7 @@ class Deriver:
                           bool(int(r["flags"]) & (FLAG_FRAME | FLAG_FINAL)))
 
 
-def _interesting(block: np.ndarray) -> list:
+def _interesting(block: np.ndarray, period_ns: int) -> list:
     """The rows where an event can start, each with the row before it (the state it is
     compared with), as tuples: `Deriver.events` costs O(events), not O(rows). Replaying the
     row before a marked one adds no event: nothing changed since the last replayed row."""
@@ -174,6 +164,7 @@ def _interesting(block: np.ndarray) -> list:
     mark[1:] |= (en[1:] != en[:-1]) | (fault[1:] != fault[:-1]) | (frame[1:] != frame[:-1])
     mark[1:] |= (slot[1:] - slot[:-1] > 1) & (cyc[1:] == cyc[:-1] + 1)
     mark |= (flags & FLAG_FINAL) != 0
+    mark |= block["wake_latency_ns"].astype(np.int64) > period_ns  # a late wake-up
     idx = np.flatnonzero(mark)
     keep = np.unique(np.concatenate((idx - 1, idx)))
     return block[keep[keep >= 0]].tolist()

@@ -9,15 +9,17 @@ drops the block and counts it, so the drain loop (and the loop behind it) never 
 viewer.
 
 Live outputs (spawn, connect, serve) are probed every `PROBE_INTERVAL_S` with a bounded
-flush: blocks are counted delivered when a flush succeeds. An output whose flushes fail for
-`GIVE_UP_S` (nothing listens, the viewer went away or cannot keep up) is given up: one
-warning line, its undelivered and later blocks dropped and counted. At close a live output
-gets `LIVE_CLOSE_S` to deliver the rest (`CLOSE_BUDGET_S`: 0.5 s if it is still connecting);
-whatever is not delivered by then is dropped and counted, and an output still stuck in the
-SDK is abandoned (the logging process exits with `os._exit`: no Rust shutdown waits). A
-`--record` file must be complete: it is written to a private temporary (`files.Staged`,
-made before the run) and renamed onto FILE.rrd only with every block in it; anything short
-of that is a sink error (the run's record is incomplete, exit 5), the temporary removed and
+flush: blocks are counted delivered when a flush succeeds. One whose flush fails is behind
+and throttled: nothing more is sent until a flush confirms, and then what waited goes at
+once (`LIVE_BACKLOG_ROWS` at most, the oldest dropped and counted). Only an output that has
+never taken a block for `GIVE_UP_S` (nothing listens) is given up: one warning line, its
+blocks dropped and counted. At close everything is sent and a live output gets
+`LIVE_CLOSE_S` for the final flush (`CLOSE_BUDGET_S`: 0.5 s if it is still connecting),
+its wait reported (`close_wait_s`); whatever is not delivered by then is dropped and
+counted, and an output still stuck in the SDK is abandoned (the logging process exits with
+`os._exit`: no Rust shutdown waits). A `--record` file must be complete: it is written to
+a private temporary (`files.Staged`, made before the run) and renamed onto FILE.rrd only
+with every block in it; anything short of that is a sink error (the run's record is incomplete, exit 5), the temporary removed and
 every block counted dropped (an earlier FILE.rrd is left as it was).
 """
 
@@ -36,12 +38,19 @@ import numpy as np
 
 from maglev_hil.telemetry.options import Output
 
-SEND_INTERVAL_S = 0.05  # live outputs
-RECORD_SEND_INTERVAL_S = 0.1  # a file: fewer, larger chunks (a smaller file, read faster)
+#: A live output sends every 0.5 s: with one chunk per plot (`telemetry.plots`), the record
+#: and the odd event, some 16-20 chunks a second at any rate, which a viewer keeps up with.
+SEND_INTERVAL_S = 0.5
+RECORD_SEND_INTERVAL_S = 1.0  # a file: fewer, larger chunks (a smaller file, read faster)
 PROBE_INTERVAL_S = 1.0
 PROBE_TIMEOUT_S = 0.25
+#: An output that has never taken a block (nothing listens) is given up after this long;
+#: one that has is throttled instead, never given up (see `RerunSink._pump`).
 GIVE_UP_S = 5.0
-LIVE_CLOSE_S = 2.0
+#: A live output that falls behind holds at most this many rows (60 s at 1 kHz, ~7 MB),
+#: dropping its oldest (counted): the end of the run, the rows that matter most, is kept.
+LIVE_BACKLOG_ROWS = 60_000
+LIVE_CLOSE_S = 3.0
 #: At close, by what the telemetry thread is doing (counted from the close, or from when it
 #: began that, whichever is later): an output still connecting has delivered nothing and
 #: will not now; a viewer that cannot start says so within a second; one still importing
@@ -50,7 +59,7 @@ LIVE_CLOSE_S = 2.0
 CLOSE_BUDGET_S = {"connecting": 0.5, "starting the viewer": 1.0, "starting": 10.0,
                   "starting the server": 10.0}
 RECORD_CLOSE_S = 20.0
-LIVE_QUEUE_BLOCKS = 250  # 5 s of 20 ms drains
+LIVE_QUEUE_BLOCKS = 3000  # 60 s of 20 ms drains
 RECORD_QUEUE_BLOCKS = 1 << 15
 
 #: Every stream (and every sink given up on) stays referenced, so no Rust destructor runs
@@ -81,6 +90,9 @@ class RerunSink:
         self.status = "ok"
         self.reason: str | None = None
         self._pending = [0, 0]  # sent, not yet confirmed delivered: blocks, rows
+        self._backlog: list[np.ndarray] = []  # taken from the queue, not yet sent
+        self.chunks = 0  # chunks sent (send_columns calls)
+        self.close_wait_s: float | None = None  # the final flush's wait
         self._lock = threading.Lock()
         self._queue: queue.Queue[np.ndarray] | None = None
         self._thread: threading.Thread | None = None
@@ -122,9 +134,16 @@ class RerunSink:
         assert self._queue is not None
         try:
             self._queue.put_nowait(block)
-        except queue.Full:
-            with self._lock:
-                self._drop(1, block.size)
+        except queue.Full:  # the oldest goes: the newest rows, the run's end, are kept
+            with contextlib.suppress(queue.Empty):
+                old = self._queue.get_nowait()
+                with self._lock:
+                    self._drop(1, old.size)
+            try:
+                self._queue.put_nowait(block)
+            except queue.Full:
+                with self._lock:
+                    self._drop(1, block.size)
 
     def begin_close(self, extra: dict[str, Any]) -> None:
         """Tell the telemetry thread to finish (so several outputs finish at once)."""
@@ -196,6 +215,9 @@ class RerunSink:
                     "url": self.output.url if self.output.live else None,
                     "status": self.status, "rows": self.rows, "blocks": self.blocks,
                     "dropped_blocks": self.dropped_blocks, "dropped_rows": self.dropped_rows,
+                    "chunks": self.chunks,
+                    "close_wait_s": (None if self.close_wait_s is None
+                                     else round(self.close_wait_s, 3)),
                     "error": self.reason}
 
     # -- the telemetry thread ------------------------------------------------------------------
@@ -219,6 +241,9 @@ class RerunSink:
             self.status, self.reason = status, reason
             self._drop(*self._pending)
             self._pending = [0, 0]
+            for b in self._backlog:
+                self._drop(1, b.size)
+            self._backlog = []
             q = self._queue
             while q is not None:
                 try:
@@ -279,34 +304,40 @@ class RerunSink:
         return stream
 
     def _pump(self, stream: Any) -> None:
+        """Send what is queued every interval. A live output whose flush does not confirm
+        is behind: it sends nothing more until one does (throttled: the viewer sets the
+        pace, and what waits goes as one larger send, fewer chunks), holding at most
+        `LIVE_BACKLOG_ROWS` rows. At the end everything goes, and the final flush waits
+        at most the close budget (`close_wait_s` in the report)."""
         self._phase = "sending"
         live = self.output.live
         q = self._queue
         assert q is not None
         next_probe = time.monotonic() + PROBE_INTERVAL_S
         failing_since: float | None = None
+        behind = delivered = False
         while True:
             stop = self._stop.is_set()  # read before draining: the last pass gets everything
-            blocks: list[np.ndarray] = []
-            while True:
-                try:
-                    blocks.append(q.get_nowait())
-                except queue.Empty:
-                    break
+            with self._lock:
+                while True:
+                    try:
+                        self._backlog.append(q.get_nowait())
+                    except queue.Empty:
+                        break
+                self._trim_backlog()
             if self._dead:
                 return
-            if blocks:
-                stream.send(np.concatenate(blocks) if len(blocks) > 1 else blocks[0])
-                with self._lock:
-                    self._pending[0] += len(blocks)
-                    self._pending[1] += sum(b.size for b in blocks)
+            if self._backlog and (stop or not behind):
+                self._send(stream)
             now = time.monotonic()
-            if live and not stop and now >= next_probe:
+            if live and not stop and (behind or now >= next_probe):
+                sent = self._pending[0] > 0
                 if self._confirm(stream, PROBE_TIMEOUT_S):
-                    failing_since = None
+                    failing_since, behind, delivered = None, False, delivered or sent
                 else:
+                    behind = True
                     failing_since = failing_since or now - PROBE_TIMEOUT_S
-                    if now - failing_since >= GIVE_UP_S:
+                    if not delivered and now - failing_since >= GIVE_UP_S:
                         self._give_up("unreachable", f"nothing took the data for "
                                       f"{GIVE_UP_S:g} s (no viewer at {self.output.url}?)")
                         return
@@ -315,15 +346,35 @@ class RerunSink:
                 break
             self._stop.wait(SEND_INTERVAL_S if live else RECORD_SEND_INTERVAL_S)
         stream.end(self._extra)
+        self.chunks = stream.chunks
         self._phase = "delivering the last blocks"
         budget = RECORD_CLOSE_S - 1.0 if not live else LIVE_CLOSE_S - 0.25
-        if not self._confirm(stream, budget):
+        t0 = time.monotonic()
+        ok = self._confirm(stream, budget)
+        self.close_wait_s = time.monotonic() - t0
+        if not ok:
             self._give_up("unreachable" if live else "incomplete",
                           f"not delivered within {budget:g} s" if live
                           else "the file could not be flushed", warn_now=False)
             return
         if not self.linger:
             stream.disconnect()
+
+    def _trim_backlog(self) -> None:  # with the lock held
+        rows = sum(b.size for b in self._backlog)
+        while len(self._backlog) > 1 and rows > LIVE_BACKLOG_ROWS and self.output.live:
+            old = self._backlog.pop(0)
+            rows -= old.size
+            self._drop(1, old.size)
+
+    def _send(self, stream: Any) -> None:
+        with self._lock:
+            blocks, self._backlog = self._backlog, []
+        stream.send(np.concatenate(blocks) if len(blocks) > 1 else blocks[0])
+        self.chunks = stream.chunks
+        with self._lock:
+            self._pending[0] += len(blocks)
+            self._pending[1] += sum(b.size for b in blocks)
 
     def _confirm(self, stream: Any, timeout_s: float) -> bool:
         """A bounded flush: True (and the pending blocks counted delivered) if it made it."""

@@ -2,26 +2,32 @@
 and the end of the run. Imported only on a telemetry thread of the logging process (or of
 the offline writer's child), never in the control process.
 
-What a block becomes (`layout`): per plotted field an `rr.Scalars` column on the cycle and
-rig-time timelines; the derived series; the record verbatim (`rr.AnyValues`); the events as
-`rr.TextLog`. One `rr.send_columns` per entity per block.
+What a block becomes: the record verbatim (`rr.AnyValues`, SI, every row); one
+`rr.Scalars` entity per plot with all its series (`plots`; a live output sends their
+min/max envelope); the events as `rr.TextLog` and their markers. One `rr.send_columns`
+(one chunk) per entity per send, on the cycle, rig-time (rounded ns) and wall-clock
+timelines.
 """
 
 from __future__ import annotations
 
+import math
 import os
+import time
 from typing import Any
 
 import numpy as np
 
-from maglev_hil.records import FLAG_FINAL, FLAG_FRAME
-from maglev_hil.telemetry import layout
+from maglev_hil.telemetry import layout, plots
 from maglev_hil.telemetry import meta as meta_mod
 from maglev_hil.telemetry.options import Output
 
 APPLICATION_ID = "maglev-hil"
 #: A served recording is kept in the server's memory for late viewers, at most this much.
 SERVER_MEMORY_LIMIT = "512MiB"
+#: Event markers on the time plots: colour, marker shape.
+MARKER_STYLE = {"fault": ([230, 40, 40], "cross"), "disarm": ([240, 150, 20], "diamond"),
+                "deadline": ([200, 200, 40], "down")}
 
 
 def import_rerun() -> Any:
@@ -42,6 +48,25 @@ def _fault_names() -> dict[int, str]:
         return {}
 
 
+def _limits(meta: dict[str, Any], period_ns: int) -> plots.Limits:
+    """The plots' constant lines from the run's configuration (its safety file as
+    embedded, the noise setting); a line whose figure is unknown is left out (NaN)."""
+    run = meta.get("run", {})
+    noise = run.get("noise_std_m")
+    u_min = u_max = x1_max = math.nan
+    try:
+        from maglev_hil.safety import DEFAULT_SAFETY, load_safety
+
+        with meta_mod.ConfigTexts(meta) as paths:
+            cfg = load_safety(paths.get("safety", DEFAULT_SAFETY))
+        u_min, u_max, x1_max = cfg.min_v, cfg.max_v, cfg.x1_max_m
+    except Exception:  # noqa: BLE001 - the lines are cosmetic; the run checked its config
+        pass
+    return plots.Limits(u_min, u_max, x1_max,
+                        float(noise) if isinstance(noise, int | float) else math.nan,
+                        period_ns)
+
+
 class Stream:
     """One output's recording stream. The constructor connects (which may take seconds for
     an unreachable viewer: call it on a telemetry thread)."""
@@ -56,8 +81,13 @@ class Stream:
 
         run = meta.get("run", {})
         period_s = float(run.get("period_s") or 1e-3)
-        self.deriver = layout.Deriver(int(round(period_s * 1e9)), bool(run.get("free_run")),
-                                      _fault_names())
+        self.period_ns = int(round(period_s * 1e9))
+        self.free_run = bool(run.get("free_run"))
+        self.deriver = layout.Deriver(self.period_ns, self.free_run, _fault_names())
+        self.plotter = plots.Plotter(_limits(meta, self.period_ns))
+        self.live = output.live
+        self.chunks = 0  # send_columns calls: one chunk each
+        self.wall0_ns: int | None = None
         self.last: tuple[int, float] = (0, 0.0)
         rec = self.rec = rr.RecordingStream(APPLICATION_ID, recording_id=recording_id)
         if output.kind == "record":  # into the staged temporary, if one was made
@@ -75,63 +105,88 @@ class Stream:
             phase("sending")
         rec.send_recording_name(_name(meta))
         rec.log(layout.CONFIG, rr.TextDocument(meta_mod.dumps(meta)), static=True)
-        for path in layout.plotted_entities():
-            rec.log(path, rr.SeriesLines(names=path.rsplit("/", 1)[1]), static=True)
+        for p in plots.PLOTS:
+            rec.log(p.entity, rr.SeriesLines(names=list(p.series)), static=True)
+        for path, _, name in layout.RIG_PLOTS.values():
+            rec.log(path, rr.SeriesLines(names=name), static=True)
+        for kind, path in layout.MARKERS.items():
+            color, shape = MARKER_STYLE[kind]
+            rec.log(path, rr.SeriesPoints(names=kind, colors=color, markers=shape,
+                                          marker_sizes=6.0), static=True)
 
     def send(self, block: np.ndarray) -> None:
-        """One block of records (consecutive rows, `records.DTYPE`)."""
+        """One block of records (consecutive rows, `records.DTYPE`): the record verbatim,
+        one chunk per plot (a live output: their min/max envelope), the events and their
+        markers."""
         if not block.size:
             return
-        rr, rec, d = self.rr, self.rec, self.deriver
+        rr, d = self.rr, self.deriver
         cyc = block["cycle"].astype(np.int64)
-        t = np.nan_to_num(block["t_s"].astype(np.float64))
-        flags = block["flags"].astype(np.int64)
+        t_ns = layout.rig_time_ns(block["t_s"])
+        wall = self._wall_ns(block, t_ns)
 
-        def idx(mask: np.ndarray | None = None) -> list[Any]:
-            c, tt = (cyc, t) if mask is None else (cyc[mask], t[mask])
-            return [rr.TimeColumn(layout.CYCLE, sequence=c),
-                    rr.TimeColumn(layout.RIG_TIME, duration=tt)]
+        def idx(rows: np.ndarray | None = None) -> list[Any]:
+            c, tt = (cyc, t_ns) if rows is None else (cyc[rows], t_ns[rows])
+            ix = [rr.TimeColumn(layout.CYCLE, sequence=c),
+                  rr.TimeColumn(layout.RIG_TIME, duration=tt.astype("timedelta64[ns]"))]
+            if wall is not None:
+                w = wall if rows is None else wall[rows]
+                ix.append(rr.TimeColumn(layout.WALL_TIME,
+                                        timestamp=w.astype("datetime64[ns]")))
+            return ix
 
-        every = idx()
-        cycles = (flags & FLAG_FINAL) == 0
-        timing = idx(cycles) if not cycles.all() else every
-
-        def scalars(path: str, ix: list[Any], values: np.ndarray) -> None:
-            if values.size and not np.all(np.isnan(values)):
-                rec.send_columns(path, indexes=ix, columns=rr.Scalars.columns(scalars=values))
-
-        for group, names in layout.PLOTS.items():
-            for name in names:
-                v = block[name].astype(np.float64)
-                if group in layout.TIMING_GROUPS:
-                    scalars(layout.entity(group, name), timing, v[cycles])
-                else:
-                    scalars(layout.entity(group, name), every, v)
-        ends = np.array([0, block.size - 1])
-        scalars(layout.SETPOINT, idx(np.isin(np.arange(block.size), ends)),
-                np.zeros(np.unique(ends).size))
-        ok, err = d.period_error(block)
-        if ok.any():
-            scalars(layout.PERIOD_ERROR, idx(ok), err.astype(np.float64))
-        scalars(layout.FRAME, every, ((flags & FLAG_FRAME) != 0).astype(np.float64))
-        scalars(layout.SLOTS_SKIPPED, every,
-                (block["slot"].astype(np.int64) - cyc).astype(np.float64))
-        rec.send_columns(layout.RECORD, indexes=every, columns=rr.AnyValues.columns(
+        self._send(layout.RECORD, idx(), rr.AnyValues.columns(
             **{name: block[name] for name in layout.RECORD_FIELDS}))
+        ok, err = d.period_error(block)
+        for entity, (mask, values) in self.plotter.values(block, ok, err).items():
+            rows = np.arange(block.size) if mask is None else np.flatnonzero(mask)
+            if self.live:
+                sub, values = plots.envelope(values)
+                rows = rows[sub]
+            if rows.size and not np.all(np.isnan(values)):
+                self._send(entity, idx(rows), rr.Scalars.columns(scalars=values))
         self._events(d.events(block))
         d.advance(block)
-        self.last = (int(cyc[-1]), float(t[-1]))
+        self.last = (int(cyc[-1]), float(t_ns[-1]) * 1e-9)
+
+    def _send(self, entity: str, indexes: list[Any], columns: Any) -> None:
+        self.rec.send_columns(entity, indexes=indexes, columns=columns)
+        self.chunks += 1
+
+    def _wall_ns(self, block: np.ndarray, t_ns: np.ndarray) -> np.ndarray | None:
+        """The wall-clock timeline [ns since the epoch]: each row's wake-up (the slot's
+        deadline plus its latency), anchored on the clock when the first block arrived
+        (so to within the logging process's drain delay, ~20 ms). None in free-run (no
+        wall-clock schedule) ."""
+        if self.free_run:
+            return None
+        rel = (block["slot"].astype(np.int64) * self.period_ns
+               + block["wake_latency_ns"].astype(np.int64))
+        if self.wall0_ns is None:
+            self.wall0_ns = time.time_ns() - int(rel[-1])
+        return self.wall0_ns + rel
 
     def _events(self, events: list[layout.Event]) -> None:
         if not events:
             return
         rr = self.rr
-        self.rec.send_columns(
+        self._send(
             layout.EVENTS,
-            indexes=[rr.TimeColumn(layout.CYCLE, sequence=[e.cycle for e in events]),
-                     rr.TimeColumn(layout.RIG_TIME, duration=[e.t_s for e in events])],
-            columns=rr.TextLog.columns(text=[e.text for e in events],
-                                       level=[e.level for e in events]))
+            [rr.TimeColumn(layout.CYCLE, sequence=[e.cycle for e in events]),
+             rr.TimeColumn(layout.RIG_TIME,
+                           duration=layout.rig_time_ns([e.t_s for e in events])
+                           .astype("timedelta64[ns]"))],
+            rr.TextLog.columns(text=[e.text for e in events],
+                               level=[e.level for e in events]))
+        for kind, entity in layout.MARKERS.items():
+            marked = [e for e in events if e.marker == kind]
+            if marked:
+                self._send(entity, [
+                    rr.TimeColumn(layout.CYCLE, sequence=[e.cycle for e in marked]),
+                    rr.TimeColumn(layout.RIG_TIME,
+                                  duration=layout.rig_time_ns([e.t_s for e in marked])
+                                  .astype("timedelta64[ns]"))],
+                    rr.Scalars.columns(scalars=np.zeros(len(marked))))
 
     def end(self, extra: dict[str, Any]) -> None:
         """The whole-run extras: 1-D arrays named PREFIX_NAME (`layout.EXTRA_PREFIXES`) as
@@ -149,16 +204,15 @@ class Stream:
                 continue
             cols = {k: a[:n] for k, a in arrays.items()}
             index = [rr.TimeColumn(layout.extra_row_timeline(prefix), sequence=np.arange(n))]
-            if "t_ns" in cols and prefix != "timing":
-                index.append(rr.TimeColumn(layout.RIG_TIME,
-                                           duration=cols["t_ns"].astype(np.float64) * 1e-9))
-            self.rec.send_columns(layout.extra_entity(prefix), indexes=index,
-                                  columns=rr.AnyValues.columns(**cols))
+            if "t_ns" in cols and prefix != "timing":  # the rig's integer ns, as they are
+                index.append(rr.TimeColumn(layout.RIG_TIME, duration=cols["t_ns"].astype(
+                    np.int64).astype("timedelta64[ns]")))
+            self._send(layout.extra_entity(prefix), index, rr.AnyValues.columns(**cols))
             if prefix == "rig":
-                for name, path in layout.RIG_PLOTS.items():
+                for name, (path, scale, _) in layout.RIG_PLOTS.items():
                     if name in cols:
-                        self.rec.send_columns(path, indexes=index, columns=rr.Scalars.columns(
-                            scalars=cols[name].astype(np.float64)))
+                        self._send(path, index, rr.Scalars.columns(
+                            scalars=cols[name].astype(np.float64) * scale))
         doc = summary_document(extra)
         self.rec.log(layout.SUMMARY, rr.TextDocument(meta_mod.dumps(doc)), static=True)
         if doc.get("fault_line"):
