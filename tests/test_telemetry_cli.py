@@ -114,6 +114,8 @@ def test_the_recording_carries_its_configuration(free_run_60s):
 def test_the_recording_holds_the_plots_timelines_and_events(free_run_60s):
     from rerun.chunk import RrdReader
 
+    from maglev_hil.telemetry import plots
+
     _, rrd, _ = free_run_60s
     rows = read(rrd).rows
     chunks = RrdReader(str(rrd)).stream().to_chunks()
@@ -121,25 +123,48 @@ def test_the_recording_holds_the_plots_timelines_and_events(free_run_60s):
     for c in chunks:
         if not c.is_static:  # the static ones name and style the series
             by.setdefault(c.entity_path.lstrip("/"), []).append(c)
-    for path in ("position/y_m", "position/x1_true_m", "position/setpoint_m",
-                 "voltage/u_ctrl_v", "voltage/u_cmd_v", "velocity/x2_hat_mps", "controller/z",
-                 "timing/compute_ns", "link/frame", "state/enable", "rig/upper_v"):
-        assert path in by, path
-    assert "timing/period_error_ns" not in by  # free-run: no wall-clock period
-    ys, cyc = [], []
-    for c in by["position/y_m"]:
-        assert set(c.timeline_names) == {layout.CYCLE, layout.RIG_TIME}
+    for p in plots.PLOTS:
+        assert p.entity in by, p
+    assert "plots/rig_voltage" in by and "plots/rig_position" in by
+    pos, cyc = [], []
+    for c in by[plots.POSITION.entity]:
+        assert set(c.timeline_names) == {layout.CYCLE, layout.RIG_TIME}  # free-run: no wall
         rb = c.to_record_batch()
-        ys.append(rb.column(rb.schema.get_field_index("Scalars:scalars")).flatten().to_numpy())
+        pos += rb.column(rb.schema.get_field_index("Scalars:scalars")).to_pylist()
         cyc.append(rb.column(rb.schema.get_field_index(layout.CYCLE)).to_numpy())
     order = np.argsort(np.concatenate(cyc))
-    assert np.array_equal(np.concatenate(ys)[order], rows["y_m"], equal_nan=True)
+    pos_um = np.array(pos)[order]
+    assert pos_um.shape == (rows.size, len(plots.POSITION.series))  # a file: every row
+    assert np.array_equal(pos_um[:, 0], rows["y_m"] * 1e6, equal_nan=True)
+    assert len(by[plots.POSITION.entity]) <= 61  # few, large chunks: one a second
     texts = []
     for c in by[layout.EVENTS]:
         rb = c.to_record_batch()
         texts += [v[0] for v in rb.column(rb.schema.get_field_index("TextLog:text")).to_pylist()]
     assert texts[0] == "coils enabled (cycle 0)"
     assert texts[-1].startswith("run ended after 60000 cycles")
+
+
+def test_the_record_and_the_rigs_record_join_on_rig_time_on_every_row(free_run_60s):
+    """Rig time rounded to the nanosecond: each of the 60,001 rows of the record (the final
+    row at the last cycle's time) finds the virtual rig's own row of that instant in the
+    rig's record the recording carries (`rig_record`, on the rig's integer ns)."""
+    from rerun.chunk import RrdReader
+
+    _, rrd, npz = free_run_60s
+    times: dict[str, list[np.ndarray]] = {}
+    for c in RrdReader(str(rrd)).stream().to_chunks():
+        name = c.entity_path.lstrip("/")
+        if name in (layout.RECORD, layout.extra_entity("rig")):
+            rb = c.to_record_batch()
+            col = rb.column(rb.schema.get_field_index(layout.RIG_TIME))
+            times.setdefault(name, []).append(col.cast("int64").to_numpy())
+    rec = np.concatenate(times[layout.RECORD])
+    rig = np.concatenate(times[layout.extra_entity("rig")])
+    assert rec.size == 60_001 and np.array_equal(rig, np.load(npz)["rig_t_ns"])
+    joined = np.searchsorted(rig, rec)  # an inner join on rig_time (both sorted, rig unique)
+    assert np.unique(rig).size == rig.size
+    assert int(np.sum(rig[np.minimum(joined, rig.size - 1)] == rec)) == 60_001
 
 
 def test_a_fault_is_in_the_recording_s_event_log_and_summary(tmp_path: Path):

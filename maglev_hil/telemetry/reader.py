@@ -157,6 +157,32 @@ def read(path: str | Path) -> Recording:
     return Recording(p, meta, rows, extras, summary if isinstance(summary, dict) else {})
 
 
+def stream_rows(path: str | Path) -> np.ndarray:
+    """The record rows of any .rrd holding one maglev-hil stream, whole or not: what a
+    viewer saved of a live output (`rerun --save`: no footer), or a recording cut short.
+    No completeness check (`read` is the reader for recordings); RecordingError if there
+    is no record at all."""
+    p = check_file(path)
+    from maglev_hil.telemetry.stream import import_rerun
+
+    import_rerun()
+    from rerun.chunk import RrdReader
+
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # a saved stream has no footer: expected here
+            reader = RrdReader(str(p))
+            stores = reader.recordings()
+            chunks = [] if len(stores) != 1 else reader.stream(store=stores[0]).filter(
+                content=[f"/{layout.RECORD}"]).to_chunks()
+    except Exception as exc:  # noqa: BLE001 - the SDK's errors for a damaged file
+        raise RecordingError(f"{p}: not a readable Rerun file ({type(exc).__name__})") from None
+    rows = _rows(chunks)
+    if rows is None:
+        raise RecordingError(f"{p}: no maglev-hil record in it")
+    return rows
+
+
 def _document(chunks: list[Any]) -> Any:
     """The (last) TextDocument of an entity, parsed as JSON; None if absent or not JSON."""
     text = None

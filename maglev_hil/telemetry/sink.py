@@ -19,8 +19,9 @@ its wait reported (`close_wait_s`); whatever is not delivered by then is dropped
 counted, and an output still stuck in the SDK is abandoned (the logging process exits with
 `os._exit`: no Rust shutdown waits). A `--record` file must be complete: it is written to
 a private temporary (`files.Staged`, made before the run) and renamed onto FILE.rrd only
-with every block in it; anything short of that is a sink error (the run's record is incomplete, exit 5), the temporary removed and
-every block counted dropped (an earlier FILE.rrd is left as it was).
+with every block in it; anything short of that is a sink error (the run's record is
+incomplete, exit 5), the temporary removed and every block counted dropped (an earlier
+FILE.rrd is left as it was).
 """
 
 from __future__ import annotations
@@ -51,6 +52,10 @@ GIVE_UP_S = 5.0
 #: dropping its oldest (counted): the end of the run, the rows that matter most, is kept.
 LIVE_BACKLOG_ROWS = 60_000
 LIVE_CLOSE_S = 3.0
+#: A served recording lives in this process: after the final flush its relay is kept up
+#: this long so that connected viewers take the run's last chunks (the relay gives no
+#: receipt of what a viewer has taken).
+SERVE_TAIL_S = 1.0
 #: At close, by what the telemetry thread is doing (counted from the close, or from when it
 #: began that, whichever is later): an output still connecting has delivered nothing and
 #: will not now; a viewer that cannot start says so within a second; one still importing
@@ -351,6 +356,8 @@ class RerunSink:
         budget = RECORD_CLOSE_S - 1.0 if not live else LIVE_CLOSE_S - 0.25
         t0 = time.monotonic()
         ok = self._confirm(stream, budget)
+        if ok and self.output.kind == "serve" and not self.linger:
+            time.sleep(min(SERVE_TAIL_S, max(0.0, t0 + budget - time.monotonic())))
         self.close_wait_s = time.monotonic() - t0
         if not ok:
             self._give_up("unreachable" if live else "incomplete",
