@@ -1,14 +1,16 @@
-"""Every output of a faulted run, read back: one real-time run of the main job on the virtual
-rig, its sensor stuck from frame 1500 (a fault ~1.55 s in, exit 3), with `--log`,
-`--record`, `--rerun connect` to Rerun's own server saving what it receives (`rerun
---save`, no window) and `--rerun serve` with a Rerun client saving what it receives. What
-each output holds is what reached it, read back with Rerun's own reader: the rows before
-the fault, the fault's marker, the plots in engineering units, and how few chunks the live
-outputs took. One run (a module fixture) for all of it.
+"""Every output of a faulted run, read back: one real-time run of the main job driving the rig
+process (`maglev-hil rig`) over a pty, whose sensor reads out of range from frame 1500 after
+the Arm (the host's sensor-range fault, exit 3), with `--log`, `--record`, `--rerun
+connect` to Rerun's own server saving what it receives (`rerun --save`, no window) and
+`--rerun serve` with a Rerun client saving what it receives. What each output holds is what
+reached it, read back with Rerun's own reader: the rows before the fault, the fault's
+marker, the plots in engineering units, and how few chunks the live outputs took. One run
+(a module fixture) for all of it.
 
-Timing apart: every assertion is about what the outputs hold, compared with the run's own
-`--log`, never about how fast the machine was; the fault is the injected one (the virtual
-rig's disc is too heavy to lift, so a stall cannot throw it out of the envelope)."""
+Timing apart: the run uses a shared machine's timing (a 250 ms watchdog, the packaged
+`shared-machine` safety file: a stall costs frames, never the link) and a disc too heavy to
+lift, so the fault is the rig's drill whatever the machine does; every assertion is about
+what the outputs hold, compared with the run's own `--log`."""
 
 from __future__ import annotations
 
@@ -24,14 +26,17 @@ from typing import Any
 
 import numpy as np
 import pytest
+from rig_helpers import host_argv, rig_process
 
 from maglev_hil import exitcodes, records
+from maglev_hil.config import CONFIG_DIR
 from maglev_hil.telemetry import layout, plots
 from maglev_hil.telemetry.reader import stream_rows
 from maglev_hil.telemetry.viewer import port_open, viewer_command
 
-STUCK_AT = 1500  # the injected fault's frame: ~1.5 s of rows before it
+FAULT_AT = 1500  # the rig's drill: frames after the Arm, ~1.5 s of rows before the fault
 LIVE = ("connect", "serve")
+SHARED = ["--watchdog-ms", "250", "--safety", str(CONFIG_DIR / "safety" / "shared-machine.yaml")]
 
 
 def _free_port() -> int:
@@ -65,23 +70,26 @@ def faulted(tmp_path_factory, resting_rig_plant) -> dict[str, Any]:
     procs = [receiver]
     try:
         _until("rerun --save did not listen", lambda: port_open("127.0.0.1", cport))
-        job = subprocess.Popen(
-            [sys.executable, "-m", "maglev_hil", "--transport", "virtual", "--duration", "10",
-             "--rig-plant", str(resting_rig_plant), "--inject", f"stuck@{STUCK_AT}",
-             "--log", str(log), "--record", str(files["record"]),
-             "--rerun", f"connect={cport}", "--rerun", f"serve={sport}", "--json"],
-            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-        procs.append(job)
-        assert job.stderr is not None
-        seen = []
-        while "serving on" not in (line := job.stderr.readline()):
-            assert line, "".join(seen)
-            seen.append(line)
-        # a client of the served recording (its own relay on a free port, not 9876)
-        procs.append(_rerun(f"rerun+http://127.0.0.1:{sport}/relay", "--port",
-                            str(_free_port()), "--save", str(files["serve"])))
-        stdout, stderr = job.communicate(timeout=120)
+        with rig_process(["--pty", "--plant", str(resting_rig_plant),
+                          "--out-of-range", str(FAULT_AT)]) as rig:
+            job = subprocess.Popen(
+                [sys.executable, "-m", "maglev_hil", *host_argv("serial", rig.paths[0]),
+                 "--duration", "10", *SHARED, "--log", str(log),
+                 "--record", str(files["record"]), "--rerun", f"connect={cport}",
+                 "--rerun", f"serve={sport}", "--json"],
+                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+            procs.append(job)
+            assert job.stderr is not None
+            seen = []
+            while "serving on" not in (line := job.stderr.readline()):
+                assert line, "".join(seen)
+                seen.append(line)
+            # a client of the served recording (its own relay on a free port, not 9876)
+            procs.append(_rerun(f"rerun+http://127.0.0.1:{sport}/relay", "--port",
+                                str(_free_port()), "--save", str(files["serve"])))
+            stdout, stderr = job.communicate(timeout=120)
         assert job.returncode == exitcodes.SAFETY_FAULT, "".join(seen) + stderr
+        assert json.loads(stdout)["safety"]["faults"][0]["kind"] == "sensor_range"
         _until("the receivers did not save the whole run", lambda: all(
             f.exists() and _has_summary(f) for f in files.values()), 30)
     finally:
@@ -123,7 +131,7 @@ def _column(chunks: list[Any], entity: str, name: str) -> tuple[np.ndarray, np.n
 def test_the_last_500_rows_before_the_fault_are_in_every_output(faulted):
     log = faulted["log"]
     fault = int(np.flatnonzero(log["fault"] != 0)[0])
-    assert fault >= STUCK_AT and fault >= 500
+    assert fault >= 500
     before = log[fault - 500:fault]
     for kind, path in faulted["files"].items():
         rows = stream_rows(path)
@@ -172,9 +180,23 @@ def test_live_plots_are_a_min_max_envelope_in_um_and_the_file_has_every_row(faul
         assert cyc[-1] == log["cycle"][-1], kind  # to the end
 
 
-def test_live_outputs_take_at_most_20_chunks_a_second(faulted):
+def test_live_outputs_send_one_chunk_per_plot_per_half_second(faulted):
+    """At most 20 chunks a second however long the run: each send (one every
+    `SEND_INTERVAL_S`) is one chunk per plot, one of the record, and the events and
+    markers when there are any; a run this short adds its first and last sends."""
+    from maglev_hil.telemetry.sink import SEND_INTERVAL_S
+
     log = faulted["log"]
-    run_s = float(log["t_s"][-1] - log["t_s"][0])
+    sends = float(log["t_s"][-1] - log["t_s"][0]) / SEND_INTERVAL_S + 2
+    per_send = [p.entity for p in plots.PLOTS] + [layout.RECORD]
+    assert (len(per_send) + 2) / SEND_INTERVAL_S <= 20.0  # with events and deadline marks
     for kind in LIVE:
         chunks = [c for c in _chunks(faulted["files"][kind]) if not c.is_static]
-        assert len(chunks) / run_s <= 20.0, (kind, len(chunks), run_s)
+        count: dict[str, int] = {}
+        for c in chunks:
+            count[c.entity_path.lstrip("/")] = count.get(c.entity_path.lstrip("/"), 0) + 1
+        for entity in per_send + [layout.EVENTS, *layout.MARKERS.values()]:
+            assert count.get(entity, 0) <= sends, (kind, entity, count, sends)
+        assert set(count) <= {*per_send, layout.EVENTS, *layout.MARKERS.values(),
+                              layout.SUMMARY, *(e for e, _, _ in layout.RIG_PLOTS.values()),
+                              *(layout.extra_entity(x) for x in layout.EXTRA_PREFIXES)}, kind

@@ -8,8 +8,9 @@ what the drain loop queued, every `SEND_INTERVAL_S`. `write` only queues: a full
 drops the block and counts it, so the drain loop (and the loop behind it) never waits for a
 viewer.
 
-Live outputs (spawn, connect, serve) are probed every `PROBE_INTERVAL_S` with a bounded
-flush: blocks are counted delivered when a flush succeeds. One whose flush fails is behind
+Live outputs (spawn, connect, serve) are probed after each send (and every
+`PROBE_INTERVAL_S`) with a bounded flush: blocks are counted delivered when a flush
+succeeds. One whose flush fails is behind
 and throttled: nothing more is sent until a flush confirms, and then what waited goes at
 once (`LIVE_BACKLOG_ROWS` at most, the oldest dropped and counted). Only an output that has
 never taken a block for `GIVE_UP_S` (nothing listens) is given up: one warning line, its
@@ -332,10 +333,11 @@ class RerunSink:
                 self._trim_backlog()
             if self._dead:
                 return
-            if self._backlog and (stop or not behind):
+            sent_now = bool(self._backlog) and (stop or not behind)
+            if sent_now:
                 self._send(stream)
             now = time.monotonic()
-            if live and not stop and (behind or now >= next_probe):
+            if live and not stop and (behind or sent_now or now >= next_probe):
                 sent = self._pending[0] > 0
                 if self._confirm(stream, PROBE_TIMEOUT_S):
                     failing_since, behind, delivered = None, False, delivered or sent

@@ -87,6 +87,8 @@ class Stream:
         self.plotter = plots.Plotter(_limits(meta, self.period_ns))
         self.live = output.live
         self.chunks = 0  # send_columns calls: one chunk each
+        #: a wall-clock timeline only where rows follow a wall-clock schedule
+        self.wall = not self.free_run and meta.get("kind", "run") == "run"
         self.wall0_ns: int | None = None
         self.last: tuple[int, float] = (0, 0.0)
         rec = self.rec = rr.RecordingStream(APPLICATION_ID, recording_id=recording_id)
@@ -123,7 +125,7 @@ class Stream:
         rr, d = self.rr, self.deriver
         cyc = block["cycle"].astype(np.int64)
         t_ns = layout.rig_time_ns(block["t_s"])
-        wall = self._wall_ns(block, t_ns)
+        wall = self._wall_ns(block)
 
         def idx(rows: np.ndarray | None = None) -> list[Any]:
             c, tt = (cyc, t_ns) if rows is None else (cyc[rows], t_ns[rows])
@@ -153,12 +155,12 @@ class Stream:
         self.rec.send_columns(entity, indexes=indexes, columns=columns)
         self.chunks += 1
 
-    def _wall_ns(self, block: np.ndarray, t_ns: np.ndarray) -> np.ndarray | None:
+    def _wall_ns(self, block: np.ndarray) -> np.ndarray | None:
         """The wall-clock timeline [ns since the epoch]: each row's wake-up (the slot's
         deadline plus its latency), anchored on the clock when the first block arrived
-        (so to within the logging process's drain delay, ~20 ms). None in free-run (no
-        wall-clock schedule) ."""
-        if self.free_run:
+        (so to within the logging process's drain delay, ~20 ms). None in free-run and
+        for a simulation (no wall-clock schedule)."""
+        if not self.wall:
             return None
         rel = (block["slot"].astype(np.int64) * self.period_ns
                + block["wake_latency_ns"].astype(np.int64))
