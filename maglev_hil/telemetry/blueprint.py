@@ -13,10 +13,11 @@ from typing import Any
 from maglev_hil.telemetry import layout, plots
 
 LIVE_WINDOW_S = 10.0
-#: Where each plot's legend goes: the corner its data leaves free (the step rises from
-#: below to the set point; the limits are the plots' outer lines).
-LEGEND = {plots.POSITION: "RightBottom", plots.RESIDUAL: "RightTop",
-          plots.VOLTAGE: "RightBottom", plots.TIMING: "RightTop"}
+#: Where each plot's legend goes: on the right, away from the transient at the start, in
+#: the half the settled data leaves free (position and voltage settle near 0 between their
+#: limit lines; timing stays near 0 below its deadline line).
+LEGEND = {plots.POSITION: "RightTop", plots.RESIDUAL: "RightTop",
+          plots.VOLTAGE: "RightTop", plots.TIMING: "RightTop"}
 #: Other entities drawn on a plot: the rig's own record (virtual rig).
 EXTRA = {plots.POSITION: ["plots/rig_position"], plots.VOLTAGE: ["plots/rig_voltage"]}
 

@@ -25,9 +25,10 @@ from maglev_hil.telemetry.options import Output
 APPLICATION_ID = "maglev-hil"
 #: A served recording is kept in the server's memory for late viewers, at most this much.
 SERVER_MEMORY_LIMIT = "512MiB"
-#: Event markers on the time plots: colour, marker shape.
-MARKER_STYLE = {"fault": ([230, 40, 40], "cross"), "disarm": ([240, 150, 20], "diamond"),
-                "deadline": ([200, 200, 40], "down")}
+#: Event markers on the time plots: legend name, colour, marker shape.
+MARKER_STYLE = {"fault": ("fault", [230, 40, 40], "cross"),
+                "disarm": ("coils off", [240, 150, 20], "diamond"),
+                "deadline": ("deadline miss", [200, 200, 40], "down")}
 
 
 def import_rerun() -> Any:
@@ -112,8 +113,8 @@ class Stream:
         for path, _, name in layout.RIG_PLOTS.values():
             rec.log(path, rr.SeriesLines(names=name), static=True)
         for kind, path in layout.MARKERS.items():
-            color, shape = MARKER_STYLE[kind]
-            rec.log(path, rr.SeriesPoints(names=kind, colors=color, markers=shape,
+            name, color, shape = MARKER_STYLE[kind]
+            rec.log(path, rr.SeriesPoints(names=name, colors=color, markers=shape,
                                           marker_sizes=6.0), static=True)
 
     def send(self, block: np.ndarray) -> None:
