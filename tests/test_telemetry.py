@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import threading
+import time
 
 import numpy as np
 import pytest
@@ -260,3 +261,97 @@ def test_a_record_output_that_cannot_finish_is_a_sink_error():
     s.write(records.empty(5))
     with pytest.raises(RuntimeError, match="1 of 1 blocks not written"):
         s.close({})
+
+
+class _ViewerStream:
+    """What the sink drives of a Rerun stream (send, flush, end, disconnect), to a viewer
+    that takes nothing while `slow` is set: the sink's own pacing and accounting, which a
+    real viewer cannot be made slow on cue for (tests/test_telemetry_live.py reads back
+    what real viewers received)."""
+
+    def __init__(self) -> None:
+        self.slow = threading.Event()
+        self.sends: list[np.ndarray] = []
+        self.sends_while_slow = 0
+        self.chunks = 0
+
+    def send(self, block: np.ndarray) -> None:
+        self.sends.append(block["cycle"].copy())
+        self.sends_while_slow += self.slow.is_set()
+        self.chunks += 1
+
+    def flush(self, timeout_s: float) -> None:
+        if self.slow.is_set():
+            time.sleep(min(timeout_s, 0.01))
+            raise RuntimeError("flush timed out")
+
+    def end(self, extra: dict) -> None:
+        pass
+
+    def disconnect(self) -> None:
+        pass
+
+
+def _blocks(start: int, n: int, rows: int = 20) -> list[np.ndarray]:
+    return [records.build(rows, cycle=np.arange(rows) + start + k * rows) for k in range(n)]
+
+
+@pytest.fixture
+def fast_sink(monkeypatch):
+    """A live sink on a `_ViewerStream`, with its intervals and give-up scaled down."""
+    for name, value in (("SEND_INTERVAL_S", 0.01), ("PROBE_INTERVAL_S", 0.01),
+                        ("PROBE_TIMEOUT_S", 0.01), ("GIVE_UP_S", 0.1)):
+        monkeypatch.setattr(sink_mod, name, value)
+    stream = _ViewerStream()
+
+    class Sink(sink_mod.RerunSink):
+        def _open(self):  # noqa: ANN202
+            return stream
+
+    return Sink(parse_rerun("connect=9"), {"run": {}}), stream
+
+
+def _wait(cond, timeout_s: float = 10.0) -> None:  # noqa: ANN001
+    end = time.monotonic() + timeout_s
+    while not cond():
+        assert time.monotonic() < end
+        time.sleep(0.005)
+
+
+def test_a_slow_viewer_is_throttled_not_given_up_and_gets_every_row(fast_sink):
+    s, stream = fast_sink
+    for b in _blocks(0, 5):
+        s.write(b)
+    _wait(lambda: sum(x.size for x in stream.sends) == 100)  # delivered while it keeps up
+    stream.slow.set()
+    for b in _blocks(100, 50):
+        s.write(b)
+        time.sleep(0.005)  # 0.25 s of blocks: beyond the (scaled) give-up
+    time.sleep(0.3)
+    assert stream.sends_while_slow <= 2  # behind: held back, not piled into the SDK
+    stream.slow.clear()
+    _wait(lambda: sum(x.size for x in stream.sends) == 1100)
+    s.close({})
+    r = s.report()
+    assert (r["status"], r["dropped_blocks"], r["blocks"]) == ("ok", 0, 55), r
+    assert np.array_equal(np.concatenate(stream.sends), np.arange(1100))  # in order, all
+    assert len(stream.sends) < 55  # what waited went in larger sends
+
+
+def test_a_viewer_behind_past_its_backlog_loses_the_oldest_rows_not_the_end(
+        fast_sink, monkeypatch):
+    monkeypatch.setattr(sink_mod, "LIVE_BACKLOG_ROWS", 200)
+    s, stream = fast_sink
+    s.write(_blocks(0, 1)[0])
+    _wait(lambda: len(stream.sends) == 1)
+    stream.slow.set()
+    for b in _blocks(20, 30):
+        s.write(b)
+        time.sleep(0.003)
+    time.sleep(0.1)
+    stream.slow.clear()
+    s.close({})
+    r = s.report()
+    got = np.concatenate(stream.sends)
+    assert r["status"] == "ok" and r["dropped_rows"] == 620 - got.size > 0, r
+    assert np.array_equal(got[-200:], np.arange(420, 620))  # the run's last rows, all there
