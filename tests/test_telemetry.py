@@ -300,7 +300,8 @@ def _blocks(start: int, n: int, rows: int = 20) -> list[np.ndarray]:
 def fast_sink(monkeypatch):
     """A live sink on a `_ViewerStream`, with its intervals and give-up scaled down."""
     for name, value in (("SEND_INTERVAL_S", 0.01), ("PROBE_INTERVAL_S", 0.01),
-                        ("PROBE_TIMEOUT_S", 0.01), ("GIVE_UP_S", 0.1)):
+                        ("PROBE_TIMEOUT_S", 0.01), ("BEHIND_PROBE_TIMEOUT_S", 0.01),
+                        ("GIVE_UP_S", 0.1)):
         monkeypatch.setattr(sink_mod, name, value)
     stream = _ViewerStream()
 

@@ -46,6 +46,9 @@ SEND_INTERVAL_S = 0.5
 RECORD_SEND_INTERVAL_S = 1.0  # a file: fewer, larger chunks (a smaller file, read faster)
 PROBE_INTERVAL_S = 1.0
 PROBE_TIMEOUT_S = 0.25
+#: A live output that is behind waits longer for its flush (a busy machine, a slow viewer):
+#: the telemetry thread may wait, the queue behind it holds 60 s.
+BEHIND_PROBE_TIMEOUT_S = 1.0
 #: An output that has never taken a block (nothing listens) is given up after this long;
 #: one that has is throttled instead, never given up (see `RerunSink._pump`).
 GIVE_UP_S = 5.0
@@ -339,7 +342,7 @@ class RerunSink:
             now = time.monotonic()
             if live and not stop and (behind or sent_now or now >= next_probe):
                 sent = self._pending[0] > 0
-                if self._confirm(stream, PROBE_TIMEOUT_S):
+                if self._confirm(stream, BEHIND_PROBE_TIMEOUT_S if behind else PROBE_TIMEOUT_S):
                     failing_since, behind, delivered = None, False, delivered or sent
                 else:
                     behind = True
@@ -363,8 +366,9 @@ class RerunSink:
         self.close_wait_s = time.monotonic() - t0
         if not ok:
             self._give_up("unreachable" if live else "incomplete",
-                          f"not delivered within {budget:g} s" if live
-                          else "the file could not be flushed", warn_now=False)
+                          f"the final flush failed after {self.close_wait_s:.2f} s (of "
+                          f"{budget:g} s)" if live else "the file could not be flushed",
+                          warn_now=False)
             return
         if not self.linger:
             stream.disconnect()
