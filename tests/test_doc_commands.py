@@ -38,8 +38,8 @@ exits 3 at frame ~550": 3, the fault named, near that frame; OTHER_STATUS for a 
 --help gives another), no Traceback on stderr. Real-time runs are asserted like any other:
 on the virtual rig a host stall is counted, not acted on (docs/realtime.md).
 
-README.md runs in one thread and the other documents in another (STREAMS), to halve the
-time; the two never use 127.0.0.1:9876, Rerun's default port, at once.
+The documents run in three threads (STREAMS), README's tools apart from its other commands;
+no two threads use 127.0.0.1:9876, Rerun's default port, at once.
 """
 
 from __future__ import annotations
@@ -162,6 +162,14 @@ class Command:
 
     def __str__(self) -> str:
         return f"{self.doc}:{self.line}: {self.text}"
+
+    @property
+    def part(self) -> str:
+        """The run it belongs to: its document, or README's benchmarks and tools on their
+        own (they read nothing the README's other commands write, nor write what those read)."""
+        if self.doc == "README.md" and self.text.startswith("python tools/"):
+            return "README.md tools"
+        return self.doc
 
     @property
     def expected(self) -> tuple[int, ...]:
@@ -389,7 +397,7 @@ class Document:
         self.outcomes: dict[str, Outcome] = {}
         try:
             for cmd in RUNNABLE:
-                if cmd.doc == doc:
+                if cmd.part == doc:
                     try:
                         self.outcomes[cmd.text] = self.run(cmd)
                     except (AssertionError, subprocess.TimeoutExpired) as exc:
@@ -479,19 +487,23 @@ def _copy_checkout(dest: Path) -> None:
             shutil.copy2(src, dst)
 
 
-#: README.md in one thread, the other documents in order in another: each thread's
-#: commands run one at a time, and the two threads together take about half as long
-STREAMS = (("README.md",), tuple(sorted({c.doc for c in RUNNABLE} - {"README.md"})))
+#: Three threads, each running its parts in order, one command at a time: README's tools,
+#: README's other commands with commissioning's, and the other documents (about a third of
+#: the commands' time each; in two threads, README.md alone set the length)
+_HEAVY = ("README.md tools", ("README.md", "docs/commissioning.md"))
+STREAMS = (_HEAVY[:1], _HEAVY[1],
+           tuple(sorted({c.part for c in RUNNABLE} - {_HEAVY[0], *_HEAVY[1]})))
 
 
 @pytest.fixture(scope="module")
 def run_document(request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory
                  ) -> Iterator[Callable[[str], Document]]:
-    """The documents of the selected tests, run once, the two streams side by side."""
+    """The documents of the selected tests, run once, the streams side by side."""
     selected = [item.callspec.params.get("cmd") for item in request.session.items
                 if isinstance(item, pytest.Function) and hasattr(item, "callspec")]
-    wanted = {cmd.doc for cmd in selected if isinstance(cmd, Command)}
-    homes = {doc: tmp_path_factory.mktemp(Path(doc).stem) for doc in sorted(wanted)}
+    wanted = {cmd.part for cmd in selected if isinstance(cmd, Command)}
+    homes = {part: tmp_path_factory.mktemp(Path(part).stem.replace(" ", "-"))
+             for part in sorted(wanted)}
 
     def stream(docs: tuple[str, ...]) -> dict[str, Document]:
         return {doc: Document(doc, homes[doc]) for doc in docs if doc in wanted}
@@ -528,7 +540,7 @@ def test_cannot_run_holds_only_kernel_can():
 
 @pytest.mark.parametrize("cmd", RUNNABLE, ids=str)
 def test_documented_command_runs(cmd: Command, run_document: Callable[[str], Document]):
-    out = run_document(cmd.doc).outcomes[cmd.text]
+    out = run_document(cmd.part).outcomes[cmd.text]
     where = (f"ran ({out.seconds:.1f} s): {out.ran}\nstdout: {out.stdout[-1500:]}\n"
              f"stderr: {out.stderr[-3000:]}")
     assert "Traceback" not in out.stderr, where
