@@ -148,10 +148,11 @@ def test_a_non_editable_install_runs_from_another_directory(tmp_path: Path):
     # installed where the dependencies are (the system site), the project from its wheel
     # (--ignore-installed: the system site's editable install of the same version is not it)
     env_dir = tmp_path / "venv"
-    venv.create(env_dir, system_site_packages=True, with_pip=True)
+    # (with the builder's pip, `--python`: a second ensurepip would only cost time)
+    venv.create(env_dir, system_site_packages=True, with_pip=False)
     py = env_dir / "bin" / "python"
-    r = subprocess.run([py, "-m", "pip", "install", "-q", "--no-deps", "--ignore-installed",
-                        str(wheel)],
+    r = subprocess.run([bpy, "-m", "pip", "--python", str(py), "install", "-q", "--no-deps",
+                        "--ignore-installed", str(wheel)],
                        capture_output=True, text=True, timeout=300)
     assert r.returncode == 0, r.stderr[-3000:]
     elsewhere = tmp_path / "elsewhere"
