@@ -24,6 +24,7 @@ EXPECTED = {
     "report": (0, 2),
     "rig": (0, 2, 4),
     "identify": (0, 2, 3, 4, 5),
+    "hub": (0, 2, 4),
 }
 
 

@@ -20,6 +20,7 @@ COMMANDS = {
     "report": "maglev_hil.commands.report",
     "rig": "maglev_hil.commands.rig",
     "identify": "maglev_hil.commands.identify",
+    "hub": "maglev_hil.commands.hub",
 }
 
 #: How the main job is invoked (it has no command name), as the commands block shows it.

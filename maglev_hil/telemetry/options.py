@@ -9,7 +9,9 @@ sinks they make. Light: nothing here imports Rerun.
 rerun+http://127.0.0.1:9876/relay; a bare PORT or HOST:PORT is accepted, and the older
 /proxy path too); ``serve[=ADDR]`` runs a Rerun relay (a gRPC server) in the logging
 process that viewers connect to, bound to 127.0.0.1:9876 unless ADDR (PORT, HOST:PORT or
-[V6]:PORT) says otherwise (an address beyond loopback: one warning line). `spawn` reuses a
+[V6]:PORT) says otherwise (an address beyond loopback: one warning line); ``web[=PORT]``
+serves Rerun's web viewer on 127.0.0.1:PORT (default 9090) and its data from a relay on
+127.0.0.1:PORT+1, and prints the page's URL (`telemetry.web`). `spawn` reuses a
 viewer on its port only if maglev-hil started it (anything else listening there is refused,
 exit 2). `--record FILE.rrd` writes the recording to a private temporary, renamed onto
 FILE.rrd only when complete. Several at once, each its own stream: a slow one never holds
@@ -26,6 +28,8 @@ from typing import Any
 from urllib.parse import urlsplit
 
 DEFAULT_PORT = 9876
+#: `--rerun web`'s page (Rerun's own default web-viewer port); its relay is on the next port.
+DEFAULT_WEB_PORT = 9090
 LOOPBACK = "127.0.0.1"
 SCHEMES = ("rerun", "rerun+http", "rerun+https")
 #: A viewer's (or relay's) gRPC endpoint: /relay since rerun-sdk 0.47, which still accepts
@@ -40,7 +44,8 @@ class TelemetryOptionError(ValueError):
 
 @dataclass(frozen=True)
 class Output:
-    """One telemetry output: `kind` is record, spawn, connect or serve."""
+    """One telemetry output: `kind` is record, spawn, connect, serve or web (`port`: the
+    page's; its relay listens on `relay_port`)."""
 
     kind: str
     target: str  # the file, the URL, or HOST:PORT
@@ -59,12 +64,26 @@ class Output:
         return self.kind != "record"
 
     @property
-    def url(self) -> str:
-        """Where a viewer finds it (connect: the target; spawn / serve: the local server)."""
+    def relay_port(self) -> int:
+        """The port of the gRPC server a viewer reads from (web: the page's port + 1)."""
+        return self.port + 1 if self.kind == "web" else self.port
+
+    @property
+    def relay_url(self) -> str:
+        """The gRPC endpoint a viewer reads from (connect: the target)."""
         if self.kind == "connect":
             return self.target
         host = f"[{self.host}]" if ":" in self.host else self.host
-        return f"rerun+http://{host}:{self.port}{ENDPOINT}"
+        return f"rerun+http://{host}:{self.relay_port}{ENDPOINT}"
+
+    @property
+    def url(self) -> str:
+        """Where a viewer finds it: the web page for web, else the gRPC endpoint."""
+        if self.kind == "web":
+            from maglev_hil.telemetry.web import page_url
+
+            return page_url(self.host, self.port, self.relay_url)
+        return self.relay_url
 
 
 def _port(text: str, what: str) -> int:
@@ -132,8 +151,13 @@ def _connect_url(text: str) -> str:
 
 
 def parse_rerun(text: str) -> Output:
-    """An argparse type for --rerun: spawn[=PORT], connect[=URL], serve[=ADDR]."""
+    """An argparse type for --rerun: spawn[=PORT], connect[=URL], serve[=ADDR], web[=PORT]."""
     mode, _, value = text.partition("=")
+    if mode == "web":
+        port = _port(value, "web") if value else DEFAULT_WEB_PORT
+        if port == 65535:
+            raise argparse.ArgumentTypeError("web: its relay takes PORT+1: give at most 65534")
+        return Output("web", f"{LOOPBACK}:{port}", LOOPBACK, port)
     if mode == "spawn":
         port = _port(value, "spawn") if value else DEFAULT_PORT
         return Output("spawn", f"{LOOPBACK}:{port}", LOOPBACK, port)
@@ -144,7 +168,8 @@ def parse_rerun(text: str) -> Output:
         shown = f"[{host}]" if ":" in host else host
         return Output("serve", f"{shown}:{port}", host, port)
     raise argparse.ArgumentTypeError(
-        f"expected spawn[=PORT], connect[=URL] or serve[=[HOST:]PORT], got {text!r}")
+        f"expected spawn[=PORT], connect[=URL], serve[=[HOST:]PORT] or web[=PORT], got "
+        f"{text!r}")
 
 
 def parse_record(text: str) -> Output:
@@ -163,7 +188,9 @@ def add_telemetry_arguments(parser: argparse.ArgumentParser) -> None:
                    help="stream to the Rerun viewer, repeatable: spawn[=PORT] (start a "
                         "viewer), connect[=URL] (default rerun+http://127.0.0.1:9876/relay), "
                         "serve[=[HOST:]PORT] (a gRPC server, bound to 127.0.0.1:9876 unless "
-                        "given; beyond loopback: a warning). spawn uses a viewer already on "
+                        "given; beyond loopback: a warning), web[=PORT] (Rerun's web viewer "
+                        "on 127.0.0.1:PORT, default 9090, its data on PORT+1; prints the "
+                        "page's URL). spawn uses a viewer already on "
                         "its port only if maglev-hil started it. A viewer that is missing, "
                         "slow or gone costs dropped telemetry blocks (counted in the "
                         "summary), never the loop")
@@ -184,12 +211,13 @@ def outputs(args: argparse.Namespace) -> list[Output]:
         if (o.kind, o.target) in seen:
             raise TelemetryOptionError(f"{o.label}: given twice")
         seen.add((o.kind, o.target))
-        if o.kind in ("spawn", "serve"):
-            if o.port in ports:
-                raise TelemetryOptionError(
-                    f"{o.label}: port {o.port} is also {ports[o.port]}'s; give one of them "
-                    "another port (e.g. serve=9877)")
-            ports[o.port] = o.label
+        if o.kind in ("spawn", "serve", "web"):
+            for port in sorted({o.port, o.relay_port}):
+                if port in ports:
+                    raise TelemetryOptionError(
+                        f"{o.label}: port {port} is also {ports[port]}'s; give one of them "
+                        "another port (e.g. serve=9877)")
+                ports[port] = o.label
     return outs
 
 
@@ -222,10 +250,13 @@ def telemetry_sinks(args: argparse.Namespace, meta: dict[str, Any],
         elif o.kind == "serve":
             _try_bind(o)
             _warn_if_exposed(o)
+        elif o.kind == "web":
+            _try_bind(o)
+            _try_bind(o, o.relay_port)
         elif o.kind == "spawn":
             _check_spawn_port(o)
         # only a server lingers: a file is closed (its footer written) before its rename
-        sinks.append(RerunSink(o, meta, rid, linger=linger and o.kind == "serve",
+        sinks.append(RerunSink(o, meta, rid, linger=linger and o.kind in ("serve", "web"),
                                staged=staged))
     return sinks
 
@@ -258,19 +289,26 @@ def _check_spawn_port(o: Output) -> None:
             f"on {o.target}; stop it or give spawn another port")
 
 
-def _try_bind(o: Output) -> None:
+def _try_bind(o: Output, port: int | None = None) -> None:
     """Bind (without listening) and release the server's address: a taken port or an
     address of no interface here is a usage error now rather than a warning later."""
+    port = o.port if port is None else port
+    try:
+        try_bind(o.host, port)
+    except OSError as exc:
+        shown = f"[{o.host}]" if ":" in o.host else o.host
+        raise TelemetryOptionError(f"{o.label}: cannot listen on {shown}:{port}: "
+                                   f"{exc.strerror or exc}") from None
+
+
+def try_bind(host: str, port: int) -> None:
+    """OSError if a server could not listen on host:port now (taken, or no such address)."""
     import socket
 
-    family = socket.AF_INET6 if ":" in o.host else socket.AF_INET
-    try:
-        with socket.socket(family, socket.SOCK_STREAM) as s:
-            s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
-            s.bind((o.host, o.port))
-    except OSError as exc:
-        raise TelemetryOptionError(f"{o.label}: cannot listen on {o.target}: "
-                                   f"{exc.strerror or exc}") from None
+    family = socket.AF_INET6 if ":" in host else socket.AF_INET
+    with socket.socket(family, socket.SOCK_STREAM) as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        s.bind((host, port))
 
 
 def summary(reports: list[dict[str, Any]], close_s: float | None = None) -> dict[str, Any]:

@@ -48,7 +48,7 @@ LIVE_CLOSE_S = 2.0
 #: Rerun or starting its server only needs CPU (a short run on a busy machine); one sending
 #: gets LIVE_CLOSE_S.
 CLOSE_BUDGET_S = {"connecting": 0.5, "starting the viewer": 1.0, "starting": 10.0,
-                  "starting the server": 10.0}
+                  "starting the server": 10.0, "starting the web viewer": 10.0}
 RECORD_CLOSE_S = 20.0
 LIVE_QUEUE_BLOCKS = 250  # 5 s of 20 ms drains
 RECORD_QUEUE_BLOCKS = 1 << 15
@@ -265,7 +265,8 @@ class RerunSink:
 
             self._phase = "starting the viewer"
             spawn_viewer(o.port)
-        kind_phase = {"record": "opening the file", "serve": "starting the server"}
+        kind_phase = {"record": "opening the file", "serve": "starting the server",
+                      "web": "starting the server"}
 
         def phase(name: str) -> None:  # connecting means waiting on the network: spawn, connect
             self._phase = kind_phase.get(o.kind, name) if name == "connecting" else name
@@ -276,6 +277,11 @@ class RerunSink:
         if o.kind == "serve":  # its address was tried before the run (options._try_bind)
             print(f"maglev-hil: telemetry: serving on {o.target}: rerun --connect {o.url}",
                   file=sys.stderr, flush=True)
+        elif o.kind == "web":  # its relay listens now: the page finds its data when opened
+            from maglev_hil.telemetry.web import serve_page
+
+            self._phase = "starting the web viewer"
+            serve_page(o)
         return stream
 
     def _pump(self, stream: Any) -> None:

@@ -62,8 +62,8 @@ class Stream:
         rec = self.rec = rr.RecordingStream(APPLICATION_ID, recording_id=recording_id)
         if output.kind == "record":  # into the staged temporary, if one was made
             sink: Any = rr.FileSink(str(file_path or output.target))
-        elif output.kind == "serve":
-            sink = rr.RelayServerSink(bind_ip=output.host, port=output.port,
+        elif output.kind in ("serve", "web"):  # web: the relay its page reads from
+            sink = rr.RelayServerSink(bind_ip=output.host, port=output.relay_port,
                                       server_memory_limit=SERVER_MEMORY_LIMIT)
         else:
             sink = rr.GrpcSink(output.url)
