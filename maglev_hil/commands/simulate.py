@@ -240,7 +240,7 @@ def _main(args: argparse.Namespace) -> int:
             return fail(f"--out {args.out}: {exc.strerror}")
     try:
         sinks = telemetry_sinks(args, _recording_meta(args, resolved, cc),
-                                linger=any(o.kind == "serve" for o in outputs(args)))
+                                linger=any(o.kind in ("serve", "web") for o in outputs(args)))
     except TelemetryOptionError as exc:
         return fail(str(exc))
     from maglev_hil.config import load_rig_plant  # --rig-plant: the plant the disc obeys
