@@ -209,3 +209,56 @@ def test_rerun_spawn_refuses_a_port_that_something_else_listens_on(headless_view
     lines = p.stderr.strip().splitlines()
     assert len(lines) == 1 and "Traceback" not in p.stderr, p.stderr
     assert f"spawn=127.0.0.1:{port}" in lines[0] and "started by maglev-hil" in lines[0]
+
+
+def test_rerun_web_serves_its_page_and_relay_on_loopback_only(resting_rig_plant):
+    """`--rerun web=PORT`: the page on PORT, its relay on PORT+1, both 127.0.0.1 (rerun-sdk's
+    serve_web_viewer is told the address), the URL printed naming that relay."""
+    port = free_port()
+    while port == 65535:
+        port = free_port()
+    proc = start([*REALTIME, "--duration", "1", "--rig-plant", str(resting_rig_plant),
+                  "--rerun", f"web={port}", "--json"])
+    seen = watch(proc)
+    out, err = finish(proc)
+    assert proc.returncode == exitcodes.OK, err
+    assert {(ip, p) for _, ip, p in seen} == {("127.0.0.1", port), ("127.0.0.1", port + 1)}, seen
+    url = (f"http://127.0.0.1:{port}/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A{port + 1}"
+           "%2Frelay")
+    assert f"maglev-hil: telemetry: the web viewer: {url}\n" in err, err
+    o = json.loads(out)["telemetry"]["outputs"][0]
+    assert (o["output"], o["url"], o["status"], o["dropped_blocks"]) == ("web", url, "ok", 0), o
+
+
+def test_the_hub_listens_on_loopback_only_and_ends_on_ctrl_c():
+    """`maglev-hil hub`: the web viewer and the relay, 127.0.0.1 only, until SIGINT (exit 0);
+    a second hub on a taken port is one line, exit 2."""
+    import signal
+    import time
+
+    from net_helpers import listening
+
+    port, relay = free_port(), free_port()
+    proc = start(["hub", "--port", str(port), "--relay-port", str(relay)])
+    try:
+        end = time.monotonic() + 60
+        seen: set = set()
+        while {p for _, _, p in seen} != {port, relay} and time.monotonic() < end:
+            assert proc.poll() is None, proc.communicate()
+            seen = listening(proc.pid)
+            time.sleep(0.05)
+        assert {(ip, p) for _, ip, p in seen} == {("127.0.0.1", port), ("127.0.0.1", relay)}
+        taken = subprocess.run([*PY, "hub", "--port", str(port), "--relay-port",
+                                str(free_port())], capture_output=True, text=True, timeout=60)
+        assert taken.returncode == exitcodes.BAD_INPUT, taken.stderr
+        assert taken.stderr.splitlines() == [
+            f"maglev-hil: error: --port {port}: cannot listen on 127.0.0.1:{port}: Address "
+            "already in use"], taken.stderr
+    finally:
+        proc.send_signal(signal.SIGINT)
+        out, err = finish(proc)
+    assert proc.returncode == exitcodes.OK, err
+    assert "Traceback" not in err
+    assert listening(proc.pid) == set()
+    assert (f"maglev-hil hub: the web viewer: http://127.0.0.1:{port}/?url=rerun%2Bhttp%3A%2F"
+            f"%2F127.0.0.1%3A{relay}%2Frelay") in err, err

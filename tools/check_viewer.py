@@ -431,18 +431,22 @@ def main(argv: list[str] | None = None) -> int:
     if "--" in argv:
         i = argv.index("--")
         argv, extra = argv[:i], argv[i + 1:]
-    p = OneLineParser(prog="check_viewer", description=__doc__.split("\n\n")[0])
-    p.add_argument("--mode", choices=("web", "hub", "both"), default="both")
+    p = OneLineParser(prog="check_viewer", description=__doc__,
+                      formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--mode", choices=("web", "hub", "both"), default="both",
+                   help="--rerun web, --rerun connect to a hub, or both (default)")
     p.add_argument("--duration", type=positive, default=60.0, help="the run's length, s")
     p.add_argument("--fault-before", type=float, default=0.5,
                    help="inject sensor-nan this long before the end, s (0: no fault)")
-    p.add_argument("--max-lag-s", type=positive, default=1.0)
+    p.add_argument("--max-lag-s", type=positive, default=1.0,
+                   help="the most the viewer may be behind at the run's end, s (default 1)")
     p.add_argument("--after-s", type=positive, default=30.0,
                    help="how long to wait after the run for the viewer to catch up")
     p.add_argument("--every-s", type=positive, default=0.25, help="sampling interval")
     p.add_argument("--out", type=Path, default=None, help="screenshots and result.json")
-    p.add_argument("--chromium", default=CHROMIUM)
-    p.add_argument("--chromedriver", default=CHROMEDRIVER)
+    p.add_argument("--chromium", default=CHROMIUM, help=f"the browser (default {CHROMIUM})")
+    p.add_argument("--chromedriver", default=CHROMEDRIVER,
+                   help=f"its driver (default {CHROMEDRIVER})")
     p.add_argument("--json", action="store_true", help="print result.json on stdout")
     args = p.parse_args(argv)
     args.extra = extra

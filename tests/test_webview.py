@@ -1,0 +1,105 @@
+"""The web viewer in a real browser (tools/check_viewer.py's parts, a short version): Debian's
+headless Chromium opens the page of `maglev-hil hub` before any run, and the viewer itself
+(its Viewer Control state, `window._handle.viewer_state()`) must come to hold each run's last
+row, with the default blueprint's views: a faulted main-job run streamed to the hub, then a
+`simulate --rerun web` whose own page is served and whose relay the same page reads (one
+Wasm start for the module: it is most of the cost). Timing-free: the hub and a served
+simulation stay up until stopped, so the page may load as slowly as this shared machine
+makes it; what is asserted is what the viewer ends up holding. The lag at 1 kHz is
+check_viewer's figure (docs/telemetry.md).
+
+Chromium and chromedriver come from the README's test command (tools/setup_test_browser.sh);
+without them these tests fail, saying so."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import subprocess
+import sys
+import time
+import urllib.request
+from collections.abc import Callable, Iterator
+from pathlib import Path
+from typing import Any
+
+import pytest
+
+from maglev_hil import exitcodes
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "tools"))
+import check_viewer as cv  # noqa: E402
+
+#: the viewer may need this long to start its Wasm app and take a run in on a loaded machine
+WAIT_S = 180.0
+
+
+def _wait_for(drv: Any, cond: Callable[[cv.ViewerState], bool], what: str) -> cv.ViewerState:
+    end = time.monotonic() + WAIT_S
+    st: Any = None
+    while time.monotonic() < end:
+        st = cv._state(drv)
+        assert not (isinstance(st, str) and st.startswith("panic:")), st
+        if isinstance(st, cv.ViewerState) and cond(st):
+            return st
+        time.sleep(0.2)
+    raise AssertionError(f"the viewer did not {what} within {WAIT_S:g} s: {st}")
+
+
+@pytest.fixture(scope="module")
+def hub_page() -> Iterator[tuple[Any, cv.Proc, int]]:
+    """A hub, and Chromium on its page (opened before any run): (driver, hub, relay port)."""
+    missing = [exe for exe in (cv.CHROMIUM, cv.CHROMEDRIVER) if shutil.which(exe) is None]
+    assert not missing, f"{missing}: run tools/setup_test_browser.sh (the README's test command)"
+    port = cv.free_ports(2)
+    hub = cv.Proc([*cv.PY, "hub", "--port", str(port), "--relay-port", str(port + 1)])
+    drv = cv.browser(cv.CHROMIUM, cv.CHROMEDRIVER)
+    try:
+        drv.get(hub.wait_line(cv.URL_LINE, 60)[1])
+        yield drv, hub, port + 1
+    finally:
+        drv.quit()
+        hub.stop()
+    assert hub.p.returncode == exitcodes.OK, "".join(hub.err)
+
+
+def test_a_faulted_run_streamed_to_the_hub_is_shown_to_its_fault(hub_page, tmp_path):
+    drv, hub, relay = hub_page
+    run = subprocess.run([*cv.PY, "--transport", "virtual", "--free-run", "--duration", "0.6",
+                          "--inject", "sensor-nan@300", "--rerun", f"connect={relay}",
+                          "--json"], capture_output=True, text=True, timeout=120)
+    assert run.returncode == exitcodes.SAFETY_FAULT, run.stderr
+    summary = json.loads(run.stdout)
+    assert summary["telemetry"]["outputs"][0]["status"] == "ok", summary["telemetry"]
+    fault_ns = round(cv.run_end_s(summary) * 1e9)
+    assert fault_ns == 300_000_000  # cycle 300 at 1 kHz
+    st = _wait_for(drv, lambda s: s.rig_end_ns == [fault_ns], "hold the fault's row")
+    assert "faults and events" in st.views and len(st.views) >= 8, st.views
+    assert hub.poll() is None  # the hub outlives the run
+    shot = Path(cv._shot(drv, tmp_path / "hub.png"))
+    assert shot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and shot.stat().st_size > 10_000
+
+
+def test_simulate_rerun_web_serves_the_viewer_and_a_relay_the_page_reads(hub_page):
+    """Its page is Rerun's web viewer; its relay, added to the open page, gives every row
+    (the served recording stays up until Ctrl-C). The hub's page now has two recordings:
+    one hub, one page, successive runs."""
+    drv, hub, _ = hub_page
+    port = cv.free_ports(2)
+    sim = cv.Proc([*cv.PY, "simulate", "--duration", "0.5", "--rerun", f"web={port}"])
+    try:
+        url = sim.wait_line(cv.URL_LINE, 120)[1]
+        relay = f"rerun+http://127.0.0.1:{port + 1}/relay"
+        proxy = relay.replace("/relay", "/proxy")  # what add_receiver takes (0.47)
+        assert url == f"http://127.0.0.1:{port}/?url=" + relay.replace(":", "%3A").replace(
+            "/", "%2F").replace("+", "%2B")
+        with urllib.request.urlopen(url, timeout=60) as page:
+            assert page.status == 200 and b"re_viewer.js" in page.read()
+        drv.execute_script("window._handle.add_receiver(arguments[0])", proxy)
+        st = _wait_for(drv, lambda s: len(s.rig_end_ns) == 2 and max(s.rig_end_ns)
+                       >= 499_000_000, "hold the simulation's last row (rig time 0.5 s)")
+        assert sorted(st.rig_end_ns)[0] == 300_000_000  # the faulted run is still there
+    finally:
+        sim.stop()
+    assert sim.p.returncode == exitcodes.OK, "".join(sim.err)
+    assert "Traceback" not in "".join(sim.err)
