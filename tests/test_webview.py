@@ -103,3 +103,67 @@ def test_simulate_rerun_web_serves_the_viewer_and_a_relay_the_page_reads(hub_pag
         sim.stop()
     assert sim.p.returncode == exitcodes.OK, "".join(sim.err)
     assert "Traceback" not in "".join(sim.err)
+
+
+# -- the options, in process -----------------------------------------------------------------
+def test_rerun_web_parses_to_a_page_and_a_relay_on_loopback():
+    import argparse
+
+    from maglev_hil.telemetry.options import parse_rerun
+
+    o = parse_rerun("web")
+    assert (o.kind, o.target, o.port, o.relay_port) == ("web", "127.0.0.1:9090", 9090, 9091)
+    assert o.relay_url == "rerun+http://127.0.0.1:9091/relay"
+    assert o.url == "http://127.0.0.1:9090/?url=rerun%2Bhttp%3A%2F%2F127.0.0.1%3A9091%2Frelay"
+    assert parse_rerun("web=8000").relay_port == 8001
+    for bad, why in (("web=65535", "at most 65534"), ("web=x", "not a port number"),
+                     ("web=0", "1..65535")):
+        with pytest.raises(argparse.ArgumentTypeError, match=why):
+            parse_rerun(bad)
+
+
+def test_rerun_web_refuses_a_port_another_output_has():
+    import argparse
+
+    from maglev_hil.telemetry.options import TelemetryOptionError, outputs, parse_rerun
+
+    for other in ("serve=9091", "spawn=9090", "web=9089"):
+        args = argparse.Namespace(rerun=[parse_rerun("web=9090"), parse_rerun(other)],
+                                  record=None)
+        with pytest.raises(TelemetryOptionError, match="port 90(89|90|91) is also"):
+            outputs(args)
+    ok = argparse.Namespace(rerun=[parse_rerun("web=9090"), parse_rerun("serve=9092")],
+                            record=None)
+    assert [o.kind for o in outputs(ok)] == ["web", "serve"]
+
+
+def test_the_viewer_state_is_read_from_its_protobuf():
+    """check_viewer's reading of GetStateResponse, on a message built here field by field."""
+    def msg(*fields: tuple[int, bytes | int]) -> bytes:
+        out = b""
+        for number, v in fields:
+            if isinstance(v, int):
+                out += _varint((number << 3) | 0) + _varint(v)
+            else:
+                out += _varint((number << 3) | 2) + _varint(len(v)) + v
+        return out
+
+    def timeline(name: bytes, end: int) -> bytes:
+        return msg((1, msg((1, name))), (2, 2), (3, msg((2, end))))
+
+    rec = msg((1, b"Recording:maglev-hil:x"), (2, timeline(b"cycle", 7)),
+              (2, timeline(b"rig_time", 44_452_116)))
+    raw = msg((1, b"about:recording"), (3, rec), (5, msg((1, b"id"), (3, b"faults and events"))),
+              (6, b"0.47.0"))
+    st = cv.viewer_state(raw)
+    assert st.rig_end_ns == [44_452_116] and st.views == ["faults and events"]
+    assert cv.viewer_state(msg((6, b"0.47.0"))).rig_end_ns == []
+
+
+def _varint(x: int) -> bytes:
+    out = b""
+    while True:
+        b, x = x & 0x7F, x >> 7
+        out += bytes([b | (0x80 if x else 0)])
+        if not x:
+            return out
