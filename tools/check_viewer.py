@@ -71,7 +71,7 @@ CHROME_ARGS = ["--headless=new", "--no-sandbox", "--disable-dev-shm-usage",
                "--no-first-run", "--disable-extensions", "--disable-background-networking"]
 URL_LINE = re.compile(r"the web viewer: (http://\S+)")
 #: the page's state as base64 (a Uint8Array does not cross selenium whole)
-STATE_JS = """const h = window._handle; if (!h) return null;
+STATE_JS = """const h = window._handle; if (!h) return 'none';
 if (h.has_panicked()) return 'panic:' + h.panic_message();
 const b = h.viewer_state(); let s = '';
 for (let i = 0; i < b.length; i += 8192) s += String.fromCharCode(...b.subarray(i, i + 8192));
@@ -301,10 +301,9 @@ def check(mode: str, args: argparse.Namespace, drv: Any, out: Path) -> Result:
             port = free_ports(2)
             run = Proc(run_argv(args, f"web={port}"), stdout=True)
             res.url = run.wait_line(URL_LINE, 60)[1]
-            t_load = time.monotonic()
             drv.get(res.url)  # before the loop's first row: the page waits for data
-            _wait_app(drv, res, t_load)
-        _follow(drv, run, res, args, out)
+            t_load = time.monotonic()
+        _follow(drv, run, res, args, out, t_load)
         if hub is not None and hub.poll() is not None:
             res.problems.append(f"the hub exited ({hub.poll()}) during the run")
     except Exception as exc:  # noqa: BLE001 - the check's own failure, reported as one
@@ -340,12 +339,15 @@ def _state(drv: Any) -> ViewerState | str | None:
         r = drv.execute_script(STATE_JS)
     except TimeoutException:
         return None
-    if r is None or r.startswith("panic:"):
-        return r or "no handle"
+    if r == "none":  # the Wasm app has not started (yet)
+        return None
+    if r.startswith("panic:"):
+        return r
     return viewer_state(base64.b64decode(r))
 
 
-def _follow(drv: Any, run: Proc, res: Result, args: argparse.Namespace, out: Path) -> None:
+def _follow(drv: Any, run: Proc, res: Result, args: argparse.Namespace, out: Path,
+            t_load: float) -> None:
     """Sample the viewer every --every-s until the run has ended and the viewer holds its
     last row (or --after-s passed); screenshots mid-run and at the end."""
     t0 = time.monotonic()
@@ -358,7 +360,14 @@ def _follow(drv: Any, run: Proc, res: Result, args: argparse.Namespace, out: Pat
         st = _state(drv)
         now = time.monotonic()
         if st is None:
+            if run.poll() is not None and now - (run.exited_at or now) > args.after_s:
+                res.problems.append("the web viewer's Wasm app had not started when the run "
+                                    f"ended, nor {args.after_s:g} s later")
+                break
+            time.sleep(args.every_s)
             continue
+        if res.app_started_s is None:
+            res.app_started_s = round(now - t_load, 2)
         if isinstance(st, str):
             res.problems.append(f"the viewer: {st}")
             break
