@@ -269,7 +269,9 @@ class Result:
 
 def run_argv(args: argparse.Namespace, rerun: str) -> list[str]:
     rate_hz = 1000.0
-    frame = max(1, int(round((args.duration - args.fault_before) * rate_hz)))
+    # the frame counts cycles run: a loaded machine skips slots, so the fault is asked for
+    # at 95 % of the nominal count, so that it comes before the run's end all the same
+    frame = max(1, int(round((args.duration - args.fault_before) * rate_hz * 0.95)))
     inject = ["--inject", f"sensor-nan@{frame}"] if args.fault_before > 0 else []
     return [*PY, "--transport", "virtual", "--duration", f"{args.duration:g}", *SHARED,
             *inject, "--rerun", rerun, "--json", *args.extra]
@@ -361,8 +363,8 @@ def _follow(drv: Any, run: Proc, res: Result, args: argparse.Namespace, out: Pat
         now = time.monotonic()
         if st is None:
             if run.poll() is not None and now - (run.exited_at or now) > args.after_s:
-                res.problems.append("the web viewer's Wasm app had not started when the run "
-                                    f"ended, nor {args.after_s:g} s later")
+                res.problems.append("the page had not answered (its Wasm app not started, "
+                                    f"or too busy) {args.after_s:g} s after the run")
                 break
             time.sleep(args.every_s)
             continue
