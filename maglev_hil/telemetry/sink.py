@@ -364,7 +364,7 @@ class RerunSink:
         budget = RECORD_CLOSE_S - 1.0 if not live else LIVE_CLOSE_S - 0.25
         t0 = time.monotonic()
         ok = self._confirm(stream, budget)
-        if ok and self.output.kind == "serve" and not self.linger:
+        if ok and self.output.kind in ("serve", "web") and not self.linger:
             time.sleep(min(SERVE_TAIL_S, max(0.0, t0 + budget - time.monotonic())))
         self.close_wait_s = time.monotonic() - t0
         if not ok:
