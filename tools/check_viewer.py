@@ -69,6 +69,7 @@ CHROME_ARGS = ["--headless=new", "--no-sandbox", "--disable-dev-shm-usage",
                "--enable-unsafe-swiftshader",
                "--host-resolver-rules=MAP * ~NOTFOUND, EXCLUDE 127.0.0.1",
                "--no-first-run", "--disable-extensions", "--disable-background-networking"]
+COMMAND_TIMEOUT_S = 60
 URL_LINE = re.compile(r"the web viewer: (http://\S+)")
 #: the page's state as base64 (a Uint8Array does not cross selenium whole)
 STATE_JS = """const h = window._handle; if (!h) return 'none';
@@ -241,6 +242,9 @@ def browser(chromium: str, chromedriver: str) -> Any:
         opts.add_argument(a)
     drv = webdriver.Chrome(options=opts, service=Service(chromedriver))
     drv.set_page_load_timeout(120)
+    # a renderer that never draws again would hold a screenshot forever: every request to
+    # the driver gets at most this long
+    drv.command_executor._client_config.timeout = COMMAND_TIMEOUT_S
     return drv
 
 
@@ -377,7 +381,7 @@ def _follow(drv: Any, run: Proc, res: Result, args: argparse.Namespace, out: Pat
         newest = max(st.rig_end_ns, default=0) * 1e-9
         res.samples.append((round(now - t0, 3), round(newest, 4)))
         if not shot_mid and newest >= args.duration / 2:
-            res.screenshots.append(_shot(drv, out / f"{res.mode}-live.png"))
+            res.screenshots.append(_shot(drv, out / f"{res.mode}-live.png", tries=1))
             shot_mid = True
         if run.poll() is not None and summary is None:
             run.finish()
@@ -422,18 +426,16 @@ def _at(samples: list[tuple[float, float]], wall: float) -> float:
     return before[-1] if before else 0.0
 
 
-def _shot(drv: Any, path: Path, tries: int = 6) -> str:
-    """A screenshot; a renderer too busy to answer (chromedriver's 10 s) is asked again."""
-    from selenium.common.exceptions import TimeoutException
-
-    for _ in range(tries - 1):
+def _shot(drv: Any, path: Path, tries: int = 3) -> str:
+    """A screenshot ("" if none could be had); a renderer too busy to answer (chromedriver's
+    10 s, or COMMAND_TIMEOUT_S) is asked again."""
+    for _ in range(tries):
         try:
             drv.save_screenshot(str(path))
             return str(path)
-        except TimeoutException:
+        except Exception:  # noqa: BLE001 - selenium's timeout, or urllib3's
             continue
-    drv.save_screenshot(str(path))
-    return str(path)
+    return ""
 
 
 def main(argv: list[str] | None = None) -> int:
