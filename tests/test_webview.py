@@ -2,8 +2,8 @@
 headless Chromium opens the page of `maglev-hil hub` before any run, and the viewer itself
 (its Viewer Control state, `window._handle.viewer_state()`) must come to hold each run's last
 row, with the default blueprint's views: a faulted main-job run streamed to the hub, then a
-`simulate --rerun web` whose own page is served and whose relay the same page reads (one
-Wasm start for the module: it is most of the cost). Timing-free: the hub and a served
+`simulate --rerun web` whose own page is opened after it has sent everything (a Wasm start
+each: most of the cost). Timing-free: the hub and a served
 simulation stay up until stopped, so the page may load as slowly as this shared machine
 makes it; what is asserted is what the viewer ends up holding. The lag at 1 kHz is
 check_viewer's figure (docs/telemetry.md).
@@ -18,7 +18,6 @@ import shutil
 import subprocess
 import sys
 import time
-import urllib.request
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
@@ -80,25 +79,23 @@ def test_a_faulted_run_streamed_to_the_hub_is_shown_to_its_fault(hub_page, tmp_p
     assert shot.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n" and shot.stat().st_size > 10_000
 
 
-def test_simulate_rerun_web_serves_the_viewer_and_a_relay_the_page_reads(hub_page):
-    """Its page is Rerun's web viewer; its relay, added to the open page, gives every row
-    (the served recording stays up until Ctrl-C). The hub's page now has two recordings:
-    one hub, one page, successive runs."""
+def test_simulate_rerun_web_serves_a_page_that_shows_the_whole_run(hub_page):
+    """Its own page, opened after the simulation has sent everything (the served recording
+    stays up until Ctrl-C), shows every row: a page opened late gets the run from its start.
+    The hub outlived the first test's run and this one."""
     drv, hub, _ = hub_page
     port = cv.free_ports(2)
     sim = cv.Proc([*cv.PY, "simulate", "--duration", "0.5", "--rerun", f"web={port}"])
     try:
         url = sim.wait_line(cv.URL_LINE, 120)[1]
         relay = f"rerun+http://127.0.0.1:{port + 1}/relay"
-        proxy = relay.replace("/relay", "/proxy")  # what add_receiver takes (0.47)
         assert url == f"http://127.0.0.1:{port}/?url=" + relay.replace(":", "%3A").replace(
             "/", "%2F").replace("+", "%2B")
-        with urllib.request.urlopen(url, timeout=60) as page:
-            assert page.status == 200 and b"re_viewer.js" in page.read()
-        drv.execute_script("window._handle.add_receiver(arguments[0])", proxy)
-        st = _wait_for(drv, lambda s: len(s.rig_end_ns) == 2 and max(s.rig_end_ns)
+        drv.get(url)
+        st = _wait_for(drv, lambda s: len(s.rig_end_ns) == 1 and s.rig_end_ns[0]
                        >= 499_000_000, "hold the simulation's last row (rig time 0.5 s)")
-        assert sorted(st.rig_end_ns)[0] == 300_000_000  # the faulted run is still there
+        assert "faults and events" in st.views, st.views
+        assert hub.poll() is None
     finally:
         sim.stop()
     assert sim.p.returncode == exitcodes.OK, "".join(sim.err)
