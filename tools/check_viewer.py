@@ -476,6 +476,8 @@ def main(argv: list[str] | None = None) -> int:
         print("check_viewer: error: selenium is not installed (pip install -e '.[test]')",
               file=sys.stderr)
         return 2
+    # SIGTERM unwinds like Ctrl-C: the browser, the hub and the run are stopped (finally)
+    signal.signal(signal.SIGTERM, lambda signum, frame: sys.exit(1))
     out = args.out or Path(tempfile.mkdtemp(prefix="check_viewer."))
     out.mkdir(parents=True, exist_ok=True)
     modes = ["web", "hub"] if args.mode == "both" else [args.mode]
