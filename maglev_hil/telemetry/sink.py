@@ -66,7 +66,7 @@ SERVE_TAIL_S = 1.0
 #: Rerun or starting its server only needs CPU (a short run on a busy machine); one sending
 #: gets LIVE_CLOSE_S.
 CLOSE_BUDGET_S = {"connecting": 0.5, "starting the viewer": 1.0, "starting": 10.0,
-                  "starting the server": 10.0}
+                  "starting the server": 10.0, "starting the web viewer": 10.0}
 RECORD_CLOSE_S = 20.0
 LIVE_QUEUE_BLOCKS = 3000  # 60 s of 20 ms drains
 RECORD_QUEUE_BLOCKS = 1 << 15
@@ -308,7 +308,8 @@ class RerunSink:
 
             self._phase = "starting the viewer"
             spawn_viewer(o.port)
-        kind_phase = {"record": "opening the file", "serve": "starting the server"}
+        kind_phase = {"record": "opening the file", "serve": "starting the server",
+                      "web": "starting the server"}
 
         def phase(name: str) -> None:  # connecting means waiting on the network: spawn, connect
             self._phase = kind_phase.get(o.kind, name) if name == "connecting" else name
@@ -319,6 +320,11 @@ class RerunSink:
         if o.kind == "serve":  # its address was tried before the run (options._try_bind)
             print(f"maglev-hil: telemetry: serving on {o.target}: rerun --connect {o.url}",
                   file=sys.stderr, flush=True)
+        elif o.kind == "web":  # its relay listens now: the page finds its data when opened
+            from maglev_hil.telemetry.web import serve_page
+
+            self._phase = "starting the web viewer"
+            serve_page(o)
         return stream
 
     def _pump(self, stream: Any) -> None:
@@ -374,7 +380,7 @@ class RerunSink:
         budget = RECORD_CLOSE_S - 1.0 if not live else LIVE_CLOSE_S - 0.25
         t0 = time.monotonic()
         ok = self._confirm(stream, budget)
-        if ok and self.output.kind == "serve" and not self.linger:
+        if ok and self.output.kind in ("serve", "web") and not self.linger:
             time.sleep(min(SERVE_TAIL_S, max(0.0, t0 + budget - time.monotonic())))
         self.close_wait_s = time.monotonic() - t0
         if not ok:
