@@ -5,7 +5,7 @@ image's size, stack and link map, the instructions per tick, the simulated rig's
 against the Python one, and the host's loop closed over a pty through QEMU's UART beside
 the same run against the Python rig.
 
-The toolchain is part of the set-up (tools/setup_firmware_toolchain.sh, run by the
+The toolchain is part of the set-up (tools/setup_test_packages.sh, run by the
 README's test command): where it is missing these tests fail, naming the packages.
 """
 
@@ -42,7 +42,7 @@ def build(tmp_path_factory: pytest.TempPathFactory) -> Path:
     missing = qemu.missing_tools()
     if missing:
         pytest.fail("the firmware tests need " + ", ".join(missing)
-                    + ": run tools/setup_firmware_toolchain.sh", pytrace=False)
+                    + ": run tools/setup_test_packages.sh", pytrace=False)
     root = tmp_path_factory.mktemp("fw")
     subprocess.run(["make", "-s", "-j2", "-C", str(qemu.FIRMWARE_DIR), f"BUILD={root}",
                     "PERIOD_US=1000", "WATCHDOG_MS=5"], check=True)

@@ -8,7 +8,7 @@ simulation stay up until stopped, so the page may load as slowly as this shared 
 makes it; what is asserted is what the viewer ends up holding. The lag at 1 kHz is
 check_viewer's figure (docs/telemetry.md).
 
-Chromium and chromedriver come from the README's test command (tools/setup_test_browser.sh);
+Chromium and chromedriver come from the README's test command (tools/setup_test_packages.sh);
 without them these tests fail, saying so."""
 
 from __future__ import annotations
@@ -49,7 +49,7 @@ def _wait_for(drv: Any, cond: Callable[[cv.ViewerState], bool], what: str) -> cv
 def hub_page() -> Iterator[tuple[Any, cv.Proc, int]]:
     """A hub, and Chromium on its page (opened before any run): (driver, hub, relay port)."""
     missing = [exe for exe in (cv.CHROMIUM, cv.CHROMEDRIVER) if shutil.which(exe) is None]
-    assert not missing, f"{missing}: run tools/setup_test_browser.sh (the README's test command)"
+    assert not missing, f"{missing}: run tools/setup_test_packages.sh (the README's test command)"
     port = cv.free_ports(2)
     hub = cv.Proc([*cv.PY, "hub", "--port", str(port), "--relay-port", str(port + 1)])
     drv = cv.browser(cv.CHROMIUM, cv.CHROMEDRIVER)

@@ -467,7 +467,7 @@ def main(argv: list[str] | None = None) -> int:
         p.error("--fault-before must be shorter than --duration")
     for exe in (args.chromium, args.chromedriver):
         if shutil.which(exe) is None:
-            print(f"check_viewer: error: {exe} not found (tools/setup_test_browser.sh "
+            print(f"check_viewer: error: {exe} not found (tools/setup_test_packages.sh "
                   "installs Debian's chromium and chromium-driver)", file=sys.stderr)
             return 2
     try:

@@ -2,7 +2,7 @@
 (mps2-an386), its UART on a pty, with the simulated rig (Table I) as its sensor and coils.
 
 Builds the image with the project's own Makefile (Debian's gcc-arm-none-eabi and
-libnewlib-arm-none-eabi; `tools/setup_firmware_toolchain.sh`), starts qemu-system-arm with
+libnewlib-arm-none-eabi; `tools/setup_test_packages.sh`), starts qemu-system-arm with
 ``-serial pty``, holds the pty's slave open (QEMU drops what it sends while no one has the
 pty open, and notices a host that opens it only up to a second later: a host's first
 GetVersion would go unanswered) and prints its path on stdout, as `rig --pty` does. The
@@ -70,7 +70,7 @@ def build(period_us: int, watchdog_ms: int, target: str = "fw.elf",
     missing = missing_tools()
     if missing:
         raise QemuError("the firmware needs the Debian packages " + ", ".join(missing)
-                        + " (tools/setup_firmware_toolchain.sh installs them)", 2)
+                        + " (tools/setup_test_packages.sh installs them)", 2)
     if not (FIRMWARE_DIR / "Makefile").is_file():
         raise QemuError(f"no firmware tree at {FIRMWARE_DIR} (a source checkout has it)", 2)
     out = build_dir(period_us, watchdog_ms, build_root)
