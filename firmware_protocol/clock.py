@@ -2,13 +2,22 @@
 after any gap (SPEC §5, "Host").
 
 The rig sends one frame per period on its own clock, so between two frames the seq
-advances by the number of periods and the timestamp by about that many periods' time. The
-host resolves the seq's wrap with its own receive clock (unambiguous while its receive-time
-error -- a stall, queued frames -- stays below 128 periods), then the timestamp's wrap with
-the seq (unambiguous while the rig's sampling jitter stays below half the 16.384 ms wrap).
+advances by the number of periods d and the timestamp by about d periods' time. The host
+first takes d nearest its own receive clock (the rule that holds while its receive-time
+error stays below 128 periods). A host stall makes that estimate too large, never too small
+(frames queue and arrive late, not early), so when the timestamp disagrees with it the host
+takes, among the smaller d' = d - 256 j, the one whose timestamp advance d' * period matches
+the observed one best. Candidates 256 j apart differ in timestamp by a multiple of
+``gcd(256 * period_us, 2**14)`` us, and repeat after ``2**14 / gcd(...)`` of them (8 at
+1 kHz: a stall up to 2048 - 128 periods is resolved); a period whose 256 multiples are
+0 mod 2**14 (a multiple of 64 us) leaves the host clock alone. The timestamp's wrap is then
+resolved with the seq (unambiguous while the rig's sampling jitter stays below half the
+16.384 ms wrap).
 """
 
 from __future__ import annotations
+
+from math import gcd
 
 from .messages import TIMESTAMP_WRAP_US
 
@@ -20,7 +29,7 @@ class FrameClock:
     Call :meth:`reset` when the rig's boot epoch changes (a rig restart)."""
 
     __slots__ = ("period_ns", "period_us", "lost", "stale", "_seq", "_t", "_raw_seq",
-                 "_raw_t", "_rx")
+                 "_raw_t", "_rx", "_step_us", "_tol_us", "_checks")
 
     def __init__(self, period_us: int = 1000) -> None:
         if period_us < 1:
@@ -31,6 +40,11 @@ class FrameClock:
         self.stale = 0
         self._seq: int | None = None
         self._t = self._raw_seq = self._raw_t = self._rx = 0
+        w = TIMESTAMP_WRAP_US
+        spacing = gcd(256 * period_us, w)  # distinct candidates' timestamps differ by k * this
+        self._step_us = 256 * period_us % w  # timestamp advance of 256 periods, mod the wrap
+        self._tol_us = spacing // 2  # a residual up to this agrees with the host clock
+        self._checks = w // spacing - 1  # smaller candidates with a timestamp of their own
 
     def reset(self) -> None:
         """Start afresh with the next frame (its values become the new origin)."""
@@ -40,17 +54,41 @@ class FrameClock:
         if self._seq is None:
             self._seq, self._t = seq, timestamp_us
         else:
+            w = TIMESTAMP_WRAP_US
             d = (seq - self._raw_seq) & 0xFF
             elapsed = (rx_ns - self._rx) / self.period_ns  # periods, by the host's clock
             d += 256 * round((elapsed - d) / 256)
+            dt = (timestamp_us - self._raw_t) % w
+            if d > 0 and self._checks:
+                d = self._lower(d, dt)
             if d <= 0:
                 self.stale += 1
                 return None
             self.lost += d - 1
-            w = TIMESTAMP_WRAP_US
-            dt = (timestamp_us - self._raw_t) % w
             dt += w * round((d * self.period_us - dt) / w)
             self._seq += d
             self._t += dt
         self._raw_seq, self._raw_t, self._rx = seq, timestamp_us, rx_ns
         return self._seq, self._t
+
+    def _lower(self, d: int, dt: int) -> int:
+        """``d``, or the smaller ``d - 256 j`` (down to the stale candidate, at most
+        ``_checks`` of them) whose timestamp advance matches ``dt`` best when ``d``'s does
+        not: ints only, no allocation (it runs per frame)."""
+        w = TIMESTAMP_WRAP_US
+        r = (dt - d * self.period_us) % w  # observed minus predicted advance, mod the wrap
+        best_res = r if r <= w - r else w - r
+        if best_res <= self._tol_us:
+            return d  # the timestamp agrees: the host clock's d stands (no stall)
+        best = cand = d
+        n = d // 256 + 1
+        if n > self._checks:
+            n = self._checks  # beyond these the candidates' timestamps repeat
+        while n:
+            n -= 1
+            cand -= 256
+            r = (r + self._step_us) % w
+            res = r if r <= w - r else w - r
+            if res < best_res:  # strictly: a tie keeps the larger, nearer the host clock
+                best, best_res = cand, res
+        return best
