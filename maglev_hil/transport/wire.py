@@ -27,7 +27,8 @@ due before the deadline and is waited for), otherwise the wait is bounded by the
 A frame's arrival is the earlier of when it was read and when the rig's timestamp and the
 link's best latency say it landed. Rig time 0 is the first sample read (as the virtual
 transport's). Seq and timestamp are unwrapped against
-the host's receive times (`FrameClock`: any gap resolves to the right frame count); a frame
+the host's receive times and the rig's timestamps (`FrameClock`: any gap, and a burst after a
+host stall, resolves to the right frame count); a frame
 not newer than the newest one is stale (dropped, counted), the older of two frames queued
 for one read is superseded (counted), a frame that came more than half a period later than
 the rig's timestamp and the link's best latency predict is late (counted, still used).
