@@ -60,7 +60,9 @@ class FrameClock:
             d += 256 * round((elapsed - d) / 256)
             dt = (timestamp_us - self._raw_t) % w
             if d > 0 and self._checks:
-                d = self._lower(d, dt)
+                r = (dt - d * self.period_us) % w  # observed minus predicted advance
+                if self._tol_us < r < w - self._tol_us:  # disagrees: a burst after a stall?
+                    d = self._lower(d, r)
             if d <= 0:
                 self.stale += 1
                 return None
@@ -71,15 +73,13 @@ class FrameClock:
         self._raw_seq, self._raw_t, self._rx = seq, timestamp_us, rx_ns
         return self._seq, self._t
 
-    def _lower(self, d: int, dt: int) -> int:
+    def _lower(self, d: int, r: int) -> int:
         """``d``, or the smaller ``d - 256 j`` (down to the stale candidate, at most
-        ``_checks`` of them) whose timestamp advance matches ``dt`` best when ``d``'s does
-        not: ints only, no allocation (it runs per frame)."""
+        ``_checks`` of them) whose predicted timestamp advance is nearer the observed one;
+        ``r`` is ``d``'s residual (observed minus predicted, mod the wrap). Ints only, no
+        allocation: it runs in the cycle, if only after a stall."""
         w = TIMESTAMP_WRAP_US
-        r = (dt - d * self.period_us) % w  # observed minus predicted advance, mod the wrap
         best_res = r if r <= w - r else w - r
-        if best_res <= self._tol_us:
-            return d  # the timestamp agrees: the host clock's d stands (no stall)
         best = cand = d
         n = d // 256 + 1
         if n > self._checks:
