@@ -6,11 +6,13 @@ advances by the number of periods d and the timestamp by about d periods' time. 
 first takes d nearest its own receive clock (the rule that holds while its receive-time
 error stays below 128 periods). A host stall makes that estimate too large, never too small
 (frames queue and arrive late, not early), so when the timestamp disagrees with it the host
-takes, among the smaller d' = d - 256 j, the one whose timestamp advance d' * period matches
-the observed one best. Candidates 256 j apart differ in timestamp by a multiple of
-``gcd(256 * period_us, 2**14)`` us, and repeat after ``2**14 / gcd(...)`` of them (8 at
-1 kHz: a stall up to 2048 - 128 periods is resolved); a period whose 256 multiples are
-0 mod 2**14 (a multiple of 64 us) leaves the host clock alone. The timestamp's wrap is then
+takes the largest smaller d' = d - 256 j >= 1 whose timestamp advance d' * period matches
+the observed one, if one does. Candidates 256 j apart differ in timestamp by a multiple of
+s = ``gcd(256 * period_us, 2**14)`` us, so within s/2 at most one matches, and they repeat
+after ``2**14 / s`` of them (8 at 1 kHz: a stall up to 2048 - 128 periods is resolved); a
+period whose 256 multiples are 0 mod 2**14 (a multiple of 64 us) leaves the host clock
+alone. The timestamp never makes a frame stale: a rig clock that runs wrong matches no
+candidate, the host clock's d stands, and the plausibility check sees the clock. The timestamp's wrap is then
 resolved with the seq (unambiguous while the rig's sampling jitter stays below half the
 16.384 ms wrap).
 """
@@ -74,21 +76,21 @@ class FrameClock:
         return self._seq, self._t
 
     def _lower(self, d: int, r: int) -> int:
-        """``d``, or the smaller ``d - 256 j`` (down to the stale candidate, at most
-        ``_checks`` of them) whose predicted timestamp advance is nearer the observed one;
+        """The largest ``d - 256 j >= 1`` (one of the next ``_checks``) whose predicted
+        timestamp advance is within ``_tol_us`` of the observed one, else ``d``: the
+        timestamp overrides the host clock only when it names a candidate, and never makes a
+        frame stale (a rig clock that runs wrong stays the plausibility check's to see).
         ``r`` is ``d``'s residual (observed minus predicted, mod the wrap). Ints only, no
         allocation: it runs in the cycle, if only after a stall."""
         w = TIMESTAMP_WRAP_US
-        best_res = r if r <= w - r else w - r
-        best = cand = d
-        n = d // 256 + 1
+        n = (d - 1) // 256
         if n > self._checks:
             n = self._checks  # beyond these the candidates' timestamps repeat
+        cand = d
         while n:
             n -= 1
             cand -= 256
             r = (r + self._step_us) % w
-            res = r if r <= w - r else w - r
-            if res < best_res:  # strictly: a tie keeps the larger, nearer the host clock
-                best, best_res = cand, res
-        return best
+            if r <= self._tol_us or r >= w - self._tol_us:
+                return cand
+        return d

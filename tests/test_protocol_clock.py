@@ -102,11 +102,22 @@ def test_a_real_gap_then_a_stall_counts_the_gap_only(period_us: int) -> None:
 def test_a_duplicate_or_reordered_frame_in_a_burst_is_stale() -> None:
     rig = Rig(1000, jitter_us=300)
     assert rig.feed(0, 0.3) == rig.want(0)
-    assert rig.feed(0, 200.0) is None and rig.clock.stale == 1  # the last frame, again, late
     assert rig.feed(1, 200.0) == rig.want(1)
+    assert rig.feed(1, 200.0) is None and rig.clock.stale == 1  # a duplicate in the burst
     assert rig.feed(3, 200.0) == rig.want(3) and rig.clock.lost == 1
     assert rig.feed(2, 200.0) is None and rig.clock.stale == 2  # reordered in the burst
     assert (rig.clock.lost, rig.clock.stale) == (1, 2)
+
+
+@pytest.mark.parametrize("scale", (8, 0))
+def test_a_rig_clock_running_wrong_is_never_made_stale(scale: int) -> None:
+    """A timestamp 8x fast or frozen matches no candidate, or only the stale one: the host
+    clock's d stands, frame by frame, and the plausibility check sees the rig's clock."""
+    c = fp.FrameClock(1000)
+    for n in range(600):
+        got = c.feed(n & 0xFF, n * 1000 * scale % W, n * 1_000_000)
+        assert got is not None and got[0] == n, (n, got)
+    assert (c.lost, c.stale) == (0, 0)
 
 
 @pytest.mark.parametrize("jitter_us", (-400, 400))
