@@ -12,9 +12,9 @@ s = ``gcd(256 * period_us, 2**14)`` us, so within s/2 at most one matches, and t
 after ``2**14 / s`` of them (8 at 1 kHz: a stall up to 2048 - 128 periods is resolved); a
 period whose 256 multiples are 0 mod 2**14 (a multiple of 64 us) leaves the host clock
 alone. The timestamp never makes a frame stale: a rig clock that runs wrong matches no
-candidate, the host clock's d stands, and the plausibility check sees the clock. The timestamp's wrap is then
-resolved with the seq (unambiguous while the rig's sampling jitter stays below half the
-16.384 ms wrap).
+candidate, the host clock's d stands, and the plausibility check sees the clock. The
+timestamp's wrap is then resolved with the seq (unambiguous while the rig's sampling
+jitter stays below half the 16.384 ms wrap).
 """
 
 from __future__ import annotations
