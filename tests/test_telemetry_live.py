@@ -72,6 +72,7 @@ def faulted(tmp_path_factory, resting_rig_plant) -> dict[str, Any]:
         _until("rerun --save did not listen", lambda: port_open("127.0.0.1", cport))
         with rig_process(["--pty", "--plant", str(resting_rig_plant),
                           "--out-of-range", str(FAULT_AT)]) as rig:
+            started = time.monotonic()
             job = subprocess.Popen(
                 [sys.executable, "-m", "maglev_hil", *host_argv("serial", rig.paths[0]),
                  "--duration", "10", *SHARED, "--log", str(log),
@@ -88,6 +89,7 @@ def faulted(tmp_path_factory, resting_rig_plant) -> dict[str, Any]:
             procs.append(_rerun(f"rerun+http://127.0.0.1:{sport}/relay", "--port",
                                 str(_free_port()), "--save", str(files["serve"])))
             stdout, stderr = job.communicate(timeout=120)
+            wall_s = time.monotonic() - started  # the senders' whole life, and more
         assert job.returncode == exitcodes.SAFETY_FAULT, "".join(seen) + stderr
         assert json.loads(stdout)["safety"]["faults"][0]["kind"] == "sensor_range"
         _until("the receivers did not save the whole run", lambda: all(
@@ -96,7 +98,8 @@ def faulted(tmp_path_factory, resting_rig_plant) -> dict[str, Any]:
         for p in procs:
             p.kill()
             p.wait()
-    return {"out": json.loads(stdout), "log": records.load(log), "files": files}
+    return {"out": json.loads(stdout), "log": records.load(log), "files": files,
+            "wall_s": wall_s}
 
 
 def _chunks(path: Path) -> list[Any]:
@@ -182,12 +185,13 @@ def test_live_plots_are_a_min_max_envelope_in_um_and_the_file_has_every_row(faul
 
 def test_live_outputs_send_one_chunk_per_plot_per_half_second(faulted):
     """At most 20 chunks a second however long the run: each send (one every
-    `SEND_INTERVAL_S`) is one chunk per plot, one of the record, and the events and
-    markers when there are any; a run this short adds its first and last sends."""
+    `SEND_INTERVAL_S` of the sender's clock, the host's) is one chunk per plot, one of the
+    record, and the events and markers when there are any; a faulted run's end adds the
+    fault line to the events. The sends are counted against the job's wall time (rig time
+    is shorter when the rig process stalls), plus the first and last."""
     from maglev_hil.telemetry.sink import SEND_INTERVAL_S
 
-    log = faulted["log"]
-    sends = float(log["t_s"][-1] - log["t_s"][0]) / SEND_INTERVAL_S + 2
+    sends = faulted["wall_s"] / SEND_INTERVAL_S + 2
     per_send = [p.entity for p in plots.PLOTS] + [layout.RECORD]
     assert (len(per_send) + 2) / SEND_INTERVAL_S <= 20.0  # with events and deadline marks
     for kind in LIVE:
@@ -195,8 +199,10 @@ def test_live_outputs_send_one_chunk_per_plot_per_half_second(faulted):
         count: dict[str, int] = {}
         for c in chunks:
             count[c.entity_path.lstrip("/")] = count.get(c.entity_path.lstrip("/"), 0) + 1
-        for entity in per_send + [layout.EVENTS, *layout.MARKERS.values()]:
-            assert count.get(entity, 0) <= sends, (kind, entity, count, sends)
+        for entity in per_send + [*layout.MARKERS.values()]:
+            assert count.get(entity, 0) <= count[layout.RECORD] <= sends, (kind, entity, count,
+                                                                            sends)
+        assert count.get(layout.EVENTS, 0) <= count[layout.RECORD] + 1, (kind, count)
         assert set(count) <= {*per_send, layout.EVENTS, *layout.MARKERS.values(),
                               layout.SUMMARY, *(e for e, _, _ in layout.RIG_PLOTS.values()),
                               *(layout.extra_entity(x) for x in layout.EXTRA_PREFIXES)}, kind
