@@ -29,7 +29,8 @@ LAYERS: tuple[tuple[str, ...], ...] = (
     ("maglev_hil.__main__", "maglev_hil.cli"),
     ("maglev_hil.commands",),
     ("maglev_hil.sim", "maglev_hil.study", "maglev_hil.tuning", "maglev_hil.families",
-     "maglev_hil.identify", "maglev_hil.prearm", "maglev_hil.repro"),
+     "maglev_hil.identify", "maglev_hil.prearm", "maglev_hil.prearm_cache",
+     "maglev_hil.repro"),
     # the loop, the rig process, the logging process and telemetry
     ("maglev_hil.loop", "maglev_hil.realtime", "maglev_hil.logging", "maglev_hil.telemetry",
      "maglev_hil.rig.process", "maglev_hil.rig.ports", "maglev_hil.rig.endpoint",
@@ -101,7 +102,8 @@ def _reach(module: str) -> set[str]:
 
 def test_the_walk_sees_the_package():
     assert len(GRAPH) > 50 and "maglev_hil.commands.run" in GRAPH
-    assert "maglev_hil.prearm" in GRAPH["maglev_hil.commands.run"]
+    assert "maglev_hil.prearm_cache" in GRAPH["maglev_hil.commands.run"]
+    assert "maglev_hil.prearm" in GRAPH["maglev_hil.prearm_cache"]
     assert "maglev_hil.link.codec" in GRAPH["maglev_hil.transport.wire"]
     assert "maglev_hil.link.codec" in _reach("maglev_hil.commands.rig")
 

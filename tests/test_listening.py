@@ -24,8 +24,11 @@ from maglev_hil import exitcodes
 
 PY = [sys.executable, "-m", "maglev_hil"]
 #: a real-time run that a stall of the shared machine cannot end early: the virtual rig's
-#: watchdog observes, and the tests give the resting disc (`--rig-plant`, conftest)
-REALTIME = ["--transport", "virtual", "--no-rt"]
+#: watchdog observes, the host's sensor timeout is the shared machine's (200 ms, inside a
+#: 250 ms rig watchdog; the default 5 ms tripped on a 15 ms stall at load 9), and the
+#: tests give the resting disc (`--rig-plant`, conftest)
+REALTIME = ["--transport", "virtual", "--no-rt", "--rig-watchdog-ms", "250", "--safety",
+            "shared-machine"]
 STUDY = """\
 name: tiny
 plant: paper

@@ -258,8 +258,10 @@ def _build(args: argparse.Namespace) -> _Parts | int:
         estimator = build_estimator(cc, pc, period_s=period_s, noise_std_m=traits.noise_std_m)
         controller: Controller = build_controller(cc, pc, period_s=period_s,
                                                   estimator=estimator)
-        from maglev_hil.prearm import check as prearm_check
-        prearm = prearm_check(cc, pc, period_s)  # PrearmError (a ValueError): one line, exit 2
+        from maglev_hil.prearm_cache import cached_check
+        # PrearmError (a ValueError): one line, exit 2; a verdict of these very configs and
+        # code from an earlier start is taken as it was (prearm_cache: it is deterministic)
+        prearm = cached_check(cc, pc, period_s)
         if prearm.warnings:  # slow but stable: the run goes ahead, the user is told
             more = len(prearm.warnings) - 1
             print(f"maglev-hil: warning: {prearm.warnings[0]}"
