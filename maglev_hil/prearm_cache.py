@@ -18,6 +18,7 @@ import hashlib
 import json
 import math
 import os
+import stat
 from functools import cache
 from pathlib import Path
 from typing import Any
@@ -59,19 +60,20 @@ def cached_check(cc: ControllerConfig, pc: PlantConfig, period_s: float,
                  horizon_s: float = HORIZON_S, root: Path | None = None) -> PrearmReport:
     """`prearm.check`, or its verdict from an earlier start: the same report, or the same
     PrearmError."""
-    path = (root or cache_root()) / "prearm" / f"{key(cc, pc, period_s, horizon_s)}.json"
-    entry = _read(path)
+    directory = _own_directory((root or cache_root()) / "prearm")
+    name = f"{key(cc, pc, period_s, horizon_s)}.json"
+    entry = None if directory is None else _read(directory, name, period_s, horizon_s)
     if entry is None:
         try:
             report = check(cc, pc, period_s, horizon_s)
         except PrearmError as exc:
-            _write(path, {"format": _FORMAT, "error": str(exc)})
+            _write(directory, name, {"format": _FORMAT, "error": str(exc)})
             raise
-        _write(path, {"format": _FORMAT, "report": _fields(report)})
+        _write(directory, name, {"format": _FORMAT, "report": _fields(report)})
         return report
-    if "error" in entry:
-        raise PrearmError(entry["error"])
-    return PrearmReport(**entry["report"])
+    if isinstance(entry, str):
+        raise PrearmError(entry)
+    return entry
 
 
 def _fields(report: PrearmReport) -> dict[str, Any]:
@@ -82,39 +84,74 @@ def _fields(report: PrearmReport) -> dict[str, Any]:
     return out
 
 
-def _read(path: Path) -> dict[str, Any] | None:
-    """The entry at `path`, or None: missing, a link, too large, or not an entry."""
+def _owned(st: os.stat_result) -> bool:
+    """This user's, and writable by nobody else (another user's entry is never believed)."""
+    return st.st_uid == os.geteuid() and not st.st_mode & (stat.S_IWGRP | stat.S_IWOTH)
+
+
+def _own_directory(path: Path) -> Path | None:
+    """`path`, made if missing (0700); None unless it is a directory (not a link) of this
+    user's that no one else can write."""
+    with contextlib.suppress(OSError):
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.mkdir(mode=0o700, exist_ok=True)
     try:
-        fd = os.open(path, os.O_RDONLY | os.O_NOFOLLOW)
+        st = os.lstat(path)
+    except OSError:
+        return None
+    return path if stat.S_ISDIR(st.st_mode) and _owned(st) else None
+
+
+def _read(directory: Path, name: str, period_s: float,
+          horizon_s: float) -> PrearmReport | str | None:
+    """The verdict stored as `name`: a report, a refusal's line, or None (a miss): missing,
+    not a regular file of this user's, too large, or not shaped exactly like an entry of
+    this period and horizon."""
+    try:
+        fd = os.open(directory / name, os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK)
     except OSError:
         return None
     try:
         with os.fdopen(fd, "rb") as fh:
-            data = fh.read(MAX_ENTRY + 1)
-        entry = json.loads(data) if len(data) <= MAX_ENTRY else None
-    except (OSError, ValueError):
+            st = os.fstat(fh.fileno())
+            if not stat.S_ISREG(st.st_mode) or not _owned(st) or st.st_size > MAX_ENTRY:
+                return None
+            entry = json.loads(fh.read(MAX_ENTRY + 1))
+    except (OSError, ValueError, RecursionError):
         return None
-    if not isinstance(entry, dict) or entry.get("format") != _FORMAT:
+    if not isinstance(entry, dict) or type(entry.get("format")) is not int \
+            or entry["format"] != _FORMAT or len(entry) != 2:
         return None
     if isinstance(entry.get("error"), str):
-        return entry
-    report = entry.get("report")
-    if not isinstance(report, dict):
+        return entry["error"]
+    r = entry.get("report")
+    if not isinstance(r, dict) or set(r) != set(PrearmReport.__dataclass_fields__):
         return None
     try:
-        fields = dict(report)
-        for k in ("worst_final_abs_x1_m", "worst_settling_s"):
-            fields[k] = float(fields[k])
-        fields["warnings"] = tuple(str(w) for w in fields["warnings"])
-        PrearmReport(**fields)
-    except (TypeError, ValueError, KeyError):
+        floats = {k: _number(r[k]) for k in ("horizon_s", "period_s", "elapsed_s",
+                                              "worst_final_abs_x1_m", "worst_settling_s")}
+    except ValueError:
         return None
-    return {"report": fields}
+    cases, warnings = r["cases"], r["warnings"]
+    if (type(cases) is not int or cases < 1 or not isinstance(warnings, list)
+            or not all(isinstance(w, str) and w.isprintable() for w in warnings)
+            or floats["period_s"] != period_s or floats["horizon_s"] != horizon_s):
+        return None
+    return PrearmReport(cases=cases, warnings=tuple(warnings), **floats)
 
 
-def _write(path: Path, entry: dict[str, Any]) -> None:
+def _number(v: Any) -> float:
+    """A stored float: a JSON number, or the repr of nan / inf (`_fields`)."""
+    if isinstance(v, str) and v in ("nan", "inf", "-inf"):
+        return float(v)
+    if type(v) not in (int, float):
+        raise ValueError(v)
+    return float(v)
+
+
+def _write(directory: Path | None, name: str, entry: dict[str, Any]) -> None:
     from maglev_hil.files import write_text
 
-    with contextlib.suppress(OSError):
-        path.parent.mkdir(mode=0o700, parents=True, exist_ok=True)
-        write_text(path, json.dumps(entry))
+    if directory is not None:
+        with contextlib.suppress(OSError):
+            write_text(directory / name, json.dumps(entry))

@@ -83,7 +83,8 @@ def test_the_key_holds_the_code(monkeypatch, pc):
 
 
 @pytest.mark.parametrize("planted", ["garbage", "wrong shape", "no format", "too large",
-                                     "a link"])
+                                     "a link", "deep", "another period", "bool format",
+                                     "a fifo"])
 def test_an_entry_that_is_not_one_is_recomputed(tmp_path, pc, calls, planted):
     cc = _ctrl("ppi_tuned")
     good = prearm_cache.cached_check(cc, pc, 1e-3, root=tmp_path)
@@ -98,6 +99,15 @@ def test_an_entry_that_is_not_one_is_recomputed(tmp_path, pc, calls, planted):
         path.write_text(json.dumps({"report": lie["report"]}))
     elif planted == "too large":
         path.write_text(json.dumps(lie) + " " * prearm_cache.MAX_ENTRY)
+    elif planted == "deep":  # json's recursion limit, inside the size bound
+        path.write_text('{"format": 1, "report": ' + "[" * 30000 + "]" * 30000 + "}")
+    elif planted == "another period":
+        path.write_text(json.dumps({"format": 1, "report": {**lie["report"], "period_s": 2e-3}}))
+    elif planted == "bool format":
+        path.write_text(json.dumps({**lie, "format": True}))
+    elif planted == "a fifo":  # never waited on
+        path.unlink()
+        os.mkfifo(path, 0o600)
     else:
         target = tmp_path / "elsewhere.json"
         target.write_text(json.dumps(lie))
@@ -106,6 +116,30 @@ def test_an_entry_that_is_not_one_is_recomputed(tmp_path, pc, calls, planted):
     again = prearm_cache.cached_check(cc, pc, 1e-3, root=tmp_path)
     assert len(calls) == 2 and again.warnings == good.warnings == ()
     assert not path.is_symlink() and json.loads(path.read_text())["report"]["warnings"] == []
+
+
+@pytest.mark.parametrize("how", ["writable by others", "a link to another directory"])
+def test_a_cache_directory_another_user_could_write_is_not_used(tmp_path, pc, calls, how):
+    """A pass verdict planted where another user can write (a world-writable cache home, a
+    link to their directory) must never let a config skip the check."""
+    bad = dataclasses.replace(_ctrl("ft_ppi_sim"), discretization="explicit")
+    lie = {"format": 1, "report": {"cases": 1, "horizon_s": 2.0, "period_s": 1e-3,
+                                   "elapsed_s": 0.1, "worst_final_abs_x1_m": 0.0,
+                                   "worst_settling_s": 0.05, "warnings": []}}
+    theirs = tmp_path / "theirs"
+    theirs.mkdir()
+    (theirs / f"{prearm_cache.key(bad, pc, 1e-3, 2.0)}.json").write_text(json.dumps(lie))
+    root = tmp_path / "cache"
+    root.mkdir()
+    if how == "writable by others":
+        theirs.chmod(0o777)
+        theirs.rename(root / "prearm")
+    else:
+        (root / "prearm").symlink_to(theirs)
+    for _ in range(2):
+        with pytest.raises(PrearmError, match="diverged"):
+            prearm_cache.cached_check(bad, pc, 1e-3, root=root)
+    assert len(calls) == 2  # checked each time: nothing read, nothing written there
 
 
 def test_a_cache_that_cannot_be_written_costs_only_the_time(tmp_path, pc, calls):
