@@ -21,6 +21,7 @@ import time
 from types import FrameType
 
 from maglev_hil import exitcodes
+from maglev_hil.argtypes import bounded_int
 from maglev_hil.commands._common import fail
 
 DESCRIPTION = ("Serve the web viewer and a relay for a lab session. Rerun's web viewer on "
@@ -34,24 +35,15 @@ START_WAIT_S = 20.0
 def add_arguments(p: argparse.ArgumentParser) -> None:
     from maglev_hil.telemetry.options import DEFAULT_PORT, DEFAULT_WEB_PORT
 
-    p.add_argument("--port", type=_port, default=DEFAULT_WEB_PORT, metavar="PORT",
+    port = bounded_int(1, 65535)
+    p.add_argument("--port", type=port, default=DEFAULT_WEB_PORT, metavar="PORT",
                    help=f"the web viewer's port on 127.0.0.1 (default {DEFAULT_WEB_PORT})")
-    p.add_argument("--relay-port", type=_port, default=DEFAULT_PORT, metavar="PORT",
+    p.add_argument("--relay-port", type=port, default=DEFAULT_PORT, metavar="PORT",
                    help=f"the relay's port on 127.0.0.1, what runs give --rerun connect= "
                         f"(default {DEFAULT_PORT}: plain --rerun connect)")
     p.add_argument("--memory-limit", default="1GiB", metavar="SIZE",
                    help="how much of the session's recordings the relay keeps for pages "
                         "opened late, oldest dropped first (default 1GiB; e.g. 512MiB)")
-
-
-def _port(text: str) -> int:
-    try:
-        p = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"not a port number: {text!r}") from None
-    if not 1 <= p <= 65535:
-        raise argparse.ArgumentTypeError(f"port must be in 1..65535, got {p}")
-    return p
 
 
 def hub_command(exe: list[str], port: int, relay_port: int, memory_limit: str) -> list[str]:
