@@ -1,7 +1,9 @@
 """Optional real-time set-up of the loop's thread, each step reported and each one optional.
 
 Steps: SCHED_FIFO at a priority, CPU affinity, mlockall (no page faults mid-run), timer slack
-of 1 ns (the kernel's default 50 us slack would delay every wake-up of a non-RT thread), and
+of 1 ns (the kernel's default 50 us slack would delay every wake-up of a non-RT thread), a
+CPU idle exit latency of 0 held for the run (the PM QoS request cyclictest makes: an idle
+CPU polls instead of halting, so a byte arriving on a link wakes its reader at once), and
 the garbage collector frozen and disabled (no collection pauses in the loop). Where a step is
 not permitted (no CAP_SYS_NICE, RLIMIT_MEMLOCK, a container), it says so in one line and the
 run goes on without it. Everything applies to the calling thread (sched_setscheduler(0) and
@@ -22,12 +24,17 @@ import functools
 import gc
 import math
 import os
+import struct
 import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
 MCL_CURRENT, MCL_FUTURE = 1, 2
+#: The kernel's PM QoS interface: while a descriptor that wrote a latency is open, no CPU
+#: enters an idle state slower than that to leave (docs/realtime.md: measured on a VM, where
+#: waking a halted vCPU costs tens of us per hop of a round trip).
+CPU_DMA_LATENCY = "/dev/cpu_dma_latency"
 PR_SET_TIMERSLACK, PR_GET_TIMERSLACK = 29, 30
 
 
@@ -143,6 +150,18 @@ def setup_realtime(priority: int = 80, cpu: int | None = None,
             step("timer slack", True, f"1 ns (was {old_slack} ns)")
         else:
             step("timer slack", False, os.strerror(ctypes.get_errno()))
+    # idle exit latency
+    try:
+        fd = os.open(CPU_DMA_LATENCY, os.O_WRONLY | os.O_CLOEXEC)
+        try:
+            os.write(fd, struct.pack("i", 0))
+        except OSError:
+            os.close(fd)
+            raise
+        s._undo.append(functools.partial(os.close, fd))
+        step("cpu_dma_latency", True, "0 us held for the run: idle CPUs poll")
+    except OSError as exc:
+        step("cpu_dma_latency", False, f"{CPU_DMA_LATENCY}: {exc.strerror or exc}")
     # gc
     was_enabled = gc.isenabled()
     gc.collect()
