@@ -4,6 +4,7 @@ this machine."""
 from __future__ import annotations
 
 import math
+import os
 import time
 
 import pytest
@@ -113,3 +114,50 @@ def test_measurement_on_this_machine():
     elapsed = time.monotonic() - t0
     assert math.isfinite(worst) and 0.0 < worst < 1.0  # seconds; a stall of 1 s is not sane
     assert 0.9 * duration_s <= elapsed <= duration_s + 2.0
+
+
+# -- the idle exit latency step --------------------------------------------------------------------
+
+_QOS_PROBE = """
+import json, os, struct
+from maglev_hil.realtime import CPU_DMA_LATENCY, setup_realtime
+
+def now():
+    try:
+        fd = os.open(CPU_DMA_LATENCY, os.O_RDONLY)
+    except OSError:
+        return None
+    try:
+        return struct.unpack("i", os.read(fd, 4))[0]
+    finally:
+        os.close(fd)
+
+lines = []
+before = now()
+s = setup_realtime(10, report=lines.append)
+held = now()
+s.restore()
+print(json.dumps({"lines": lines, "before": before, "held": held, "after": now()}))
+"""
+
+
+def test_the_idle_exit_latency_is_held_at_zero_for_the_run_and_released_after():
+    """The kernel's own figure (read back from /dev/cpu_dma_latency) is 0 while the set-up
+    holds it and what it was once it is restored; where the device is refused, one line
+    names it and the set-up goes on."""
+    import json
+    import subprocess
+    import sys
+
+    proc = subprocess.run([sys.executable, "-c", _QOS_PROBE], capture_output=True, text=True,
+                          timeout=60)
+    assert proc.returncode == 0, proc.stderr
+    out = json.loads(proc.stdout)
+    (line,) = [ln for ln in out["lines"] if ln.startswith("rt: cpu_dma_latency: ")]
+    assert out["lines"][-1].startswith("rt: gc: done")  # still the last step
+    if line == "rt: cpu_dma_latency: done (0 us held for the run: idle CPUs poll)":
+        assert out["held"] == 0
+        assert out["after"] == out["before"] and out["before"] > 0
+    else:
+        assert line.startswith("rt: cpu_dma_latency: not permitted (/dev/cpu_dma_latency: ")
+        assert os.geteuid() != 0 or not os.path.exists("/dev/cpu_dma_latency")

@@ -150,5 +150,5 @@ def test_check_recording_prints_figures_with_sensible_precision():
     assert tool.figure(None, "us") == "n/a" and tool.figure(float("nan"), "us") == "n/a"
 
 
-def test_check_viewer_a_fault_after_the_run_is_a_bad_option():
-    _assert_one_line_exit_2(_tool("check_viewer.py", "--duration", "2", "--fault-before", "3"))
+def test_check_viewer_a_run_shorter_than_two_cycles_is_a_bad_option():
+    _assert_one_line_exit_2(_tool("check_viewer.py", "--duration", "0.001"))

@@ -24,7 +24,12 @@ measured position), the load of the machine (load average, CPU steal) and the ve
 the pty round trip p99 <= 300 us, or, when cyclictest's own p99 is above that, its ratio to
 cyclictest's p99; the slcan round trip p50 <= 300 us.
 
+With `--busy N --writers M` the rounds run beside N busy CPU processes and M processes
+writing and syncing a 64 MiB file in a loop (tools/background_load.py), as a user's machine
+might be; the default is an idle machine, the targets' condition.
+
     python tools/bench_link.py [--duration 5] [--rounds 5] [--firmware c|python] [--json]
+    python tools/bench_link.py --busy 1 --writers 1
 
 Exit status: 0 when it measured (the verdicts are printed, met or not), 2 for a bad option.
 """
@@ -46,6 +51,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from background_load import BackgroundLoad
 from bench_loop import cyclictest_summary, run_cyclictest
 from tool_args import SHARED_SAFETY, OneLineParser, positive
 
@@ -271,7 +277,8 @@ def table(res: dict[str, Any]) -> str:
     out = [f"Round trip, rig send to rig receive [us] ({res['rate_hz']:g} Hz, "
            f"{res['duration_s']:g} s per link in {res['rounds']} interleaved rounds, "
            f"{res['machine']}; load average {ld['loadavg_start'][0]:.2f} -> "
-           f"{ld['loadavg_end'][0]:.2f}, CPU steal {_fmt(ld['steal_pct'], '.1f')} %)", "",
+           f"{ld['loadavg_end'][0]:.2f}, CPU steal {_fmt(ld['steal_pct'], '.1f')} %; beside "
+           f"it: {res.get('beside', 'no load')})", "",
            "| link | p50 | p99 | max | round trips | settling [s] | residual std [um] | "
            "host runs |", "|---|---|---|---|---|---|---|---|"]
     for r in res["links"]:
@@ -321,17 +328,26 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--firmware", choices=("c", "python"), default="c",
                    help="the rig of the serial link: the C one (default; needs gcc) or the "
                         "Python rig model")
+    p.add_argument("--busy", type=int, default=0, metavar="N",
+                   help="busy CPU processes beside the rounds (0)")
+    p.add_argument("--writers", type=int, default=0, metavar="N",
+                   help="processes writing and syncing a 64 MiB file in a loop beside the "
+                        "rounds (0)")
     p.add_argument("--json", action="store_true", help="one JSON object on stdout")
     args = p.parse_args(argv)
     if args.rounds < 1:
         p.error(f"--rounds must be >= 1, got {args.rounds}")
+    if args.busy < 0 or args.writers < 0:
+        p.error("--busy and --writers must be >= 0")
     if "serial" in args.links and args.firmware == "c" and shutil.which("gcc") is None:
         p.error("the C rig needs gcc: give --firmware python")
     exe = shutil.which("cyclictest")
     if exe is None:
         print("bench_link: cyclictest not found (Debian: apt-get install rt-tests); "
               "measuring the links alone", file=sys.stderr)
-    res = run(args, exe)
+    with BackgroundLoad(busy=args.busy, writers=args.writers) as beside:
+        res = run(args, exe)
+    res["beside"] = beside.describe()
     if args.json:
         print(json.dumps(res, default=_plain))
     else:

@@ -9,10 +9,12 @@ For each mode (--mode, default both):
 * ``hub``: ``maglev-hil hub`` first, the page opened on it, then the main job with
   ``--rerun connect=RELAY_PORT``.
 
-The run is the virtual rig in real time for --duration s (default 60) at the controller's
-1 kHz, with a fault injected --fault-before s before its end (default 0.5 s: ``sensor-nan``,
-exit 3) so that the viewer has a fault to mark; extra options after ``--`` go to the main
-job. Chromium is Debian's (``chromium``, ``chromium-driver``, driven by selenium), headless,
+The run is the virtual rig in real time at the controller's 1 kHz for --duration s of
+cycles (default 60: 60,000 cycles), ended by a fault injected at its last cycle
+(``sensor-nan``, exit 3) so that the viewer has a fault to mark; the run is given 10 % more
+time (at least 2 s), so that a loaded machine, which skips slots, still reaches that cycle.
+``--no-fault`` runs --duration s and ends without one. Extra options after ``--`` go to the
+main job. Chromium is Debian's (``chromium``, ``chromium-driver``, driven by selenium), headless,
 rendering with SwiftShader (no GPU), loopback only.
 
 What the viewer holds is read from the viewer itself: the web viewer's JS handle
@@ -271,14 +273,19 @@ class Result:
         return not self.problems
 
 
+RATE_HZ = 1000.0
+
+
 def run_argv(args: argparse.Namespace, rerun: str) -> list[str]:
-    rate_hz = 1000.0
-    # the frame counts cycles run: a loaded machine skips slots, so the fault is asked for
-    # at 95 % of the nominal count, so that it comes before the run's end all the same
-    frame = max(1, int(round((args.duration - args.fault_before) * rate_hz * 0.95)))
-    inject = ["--inject", f"sensor-nan@{frame}"] if args.fault_before > 0 else []
-    return [*PY, "--transport", "virtual", "--duration", f"{args.duration:g}", *SHARED,
-            *inject, "--rerun", rerun, "--json", *args.extra]
+    """The main job: --duration s of cycles, then the fault (its frame counts cycles run);
+    the run's own --duration has slack for the slots a loaded machine skips."""
+    if not args.fault:
+        return [*PY, "--transport", "virtual", "--duration", f"{args.duration:g}", *SHARED,
+                "--rerun", rerun, "--json", *args.extra]
+    frame = max(1, round(args.duration * RATE_HZ) - 1)  # the last of --duration s of cycles
+    length = args.duration + max(2.0, 0.1 * args.duration)
+    return [*PY, "--transport", "virtual", "--duration", f"{length:g}", *SHARED,
+            "--inject", f"sensor-nan@{frame}", "--rerun", rerun, "--json", *args.extra]
 
 
 def run_end_s(summary: dict[str, Any]) -> float:
@@ -393,7 +400,10 @@ def _follow(drv: Any, run: Proc, res: Result, args: argparse.Namespace, out: Pat
                                     f"{''.join(run.err)[-400:]}")
                 break
             end_s = run_end_s(summary)
-            res.run_end_s = end_s
+            res.run_end_s = round(end_s, 6)
+            if args.fault and res.exit_status != 3:
+                res.problems.append(f"the injected fault did not end the run (exit "
+                                    f"{res.exit_status}): no fault for the viewer to mark")
             tel = summary.get("telemetry") or {}
             res.dropped_blocks = tel.get("dropped_blocks")
             loop_end = (run.exited_at or now) - float(tel.get("close_s") or 0.0) - t0
@@ -448,9 +458,11 @@ def main(argv: list[str] | None = None) -> int:
                       formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--mode", choices=("web", "hub", "both"), default="both",
                    help="--rerun web, --rerun connect to a hub, or both (default)")
-    p.add_argument("--duration", type=positive, default=60.0, help="the run's length, s")
-    p.add_argument("--fault-before", type=float, default=0.5,
-                   help="inject sensor-nan this long before the end, s (0: no fault)")
+    p.add_argument("--duration", type=positive, default=60.0,
+                   help="the run's length in cycles, as seconds at 1 kHz (default 60)")
+    p.add_argument("--fault", action=argparse.BooleanOptionalAction, default=True,
+                   help="end the run with sensor-nan injected at its last cycle (default); "
+                        "--no-fault: no fault")
     p.add_argument("--max-lag-s", type=positive, default=1.0,
                    help="the most the viewer may be behind at the run's end, s (default 1)")
     p.add_argument("--after-s", type=positive, default=30.0,
@@ -463,8 +475,8 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--json", action="store_true", help="print result.json on stdout")
     args = p.parse_args(argv)
     args.extra = extra
-    if args.fault_before >= args.duration:
-        p.error("--fault-before must be shorter than --duration")
+    if args.duration * RATE_HZ < 2:
+        p.error("--duration must cover at least 2 cycles (0.002 s)")
     for exe in (args.chromium, args.chromedriver):
         if shutil.which(exe) is None:
             print(f"check_viewer: error: {exe} not found (tools/setup_test_packages.sh "

@@ -3,7 +3,8 @@ residual after settling with ±σ and the sensor's noise [µm], the coil voltage
 limits [mV], timing against the deadline [µs], the event log; velocity, link, integrator,
 the configuration and the summary in tabs. Every time plot carries the fault, disarm and
 deadline-miss markers; legends sit in the corner the data leaves free. Live outputs scroll
-(the last `window_s` of rig time); a recording shows the whole run. Imports Rerun: the
+(the last `window_s` of rig time, with a little room after the newest row); a recording
+shows the whole run. Imports Rerun: the
 logging process only."""
 
 from __future__ import annotations
@@ -13,6 +14,9 @@ from typing import Any
 from maglev_hil.telemetry import layout, plots
 
 LIVE_WINDOW_S = 10.0
+#: Room right of the newest row in a live plot, as a share of the window: a marker on the
+#: newest row (the fault that ends a run) is drawn whole, not cut by the plot's edge.
+LIVE_LEAD = 0.05
 #: Where each plot's legend goes: on the right, away from the transient at the start, in
 #: the half the settled data leaves free (position and voltage settle near 0 between their
 #: limit lines; timing stays near 0 below its deadline line).
@@ -29,7 +33,7 @@ def default_blueprint(live: bool, window_s: float = LIVE_WINDOW_S) -> Any:
     if live:
         ranges = [rrb.VisibleTimeRange(
             layout.RIG_TIME, start=rrb.TimeRangeBoundary.cursor_relative(seconds=-window_s),
-            end=rrb.TimeRangeBoundary.cursor_relative())]
+            end=rrb.TimeRangeBoundary.cursor_relative(seconds=window_s * LIVE_LEAD))]
     markers = [f"/{m}" for m in layout.MARKERS.values()]
 
     def plot(p: plots.Plot) -> Any:

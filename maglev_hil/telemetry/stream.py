@@ -29,6 +29,8 @@ SERVER_MEMORY_LIMIT = "512MiB"
 MARKER_STYLE = {"fault": ("fault", [230, 40, 40], "cross"),
                 "disarm": ("coils off", [240, 150, 20], "diamond"),
                 "deadline": ("deadline miss", [200, 200, 40], "down")}
+#: The fault that ends a run drawn larger than the deadline misses around it.
+MARKER_SIZE = {"fault": 12.0, "disarm": 9.0}
 
 
 def import_rerun() -> Any:
@@ -115,7 +117,8 @@ class Stream:
         for kind, path in layout.MARKERS.items():
             name, color, shape = MARKER_STYLE[kind]
             rec.log(path, rr.SeriesPoints(names=name, colors=color, markers=shape,
-                                          marker_sizes=6.0), static=True)
+                                          marker_sizes=MARKER_SIZE.get(kind, 6.0)),
+                    static=True)
 
     def send(self, block: np.ndarray) -> None:
         """One block of records (consecutive rows, `records.DTYPE`): the record verbatim,
