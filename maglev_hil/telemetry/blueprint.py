@@ -17,11 +17,12 @@ LIVE_WINDOW_S = 10.0
 #: Room right of the newest row in a live plot, as a share of the window: a marker on the
 #: newest row (the fault that ends a run) is drawn whole, not cut by the plot's edge.
 LIVE_LEAD = 0.05
-#: Where each plot's legend goes: on the right, away from the transient at the start, in
-#: the half the settled data leaves free (position and voltage settle near 0 between their
-#: limit lines; timing stays near 0 below its deadline line).
-LEGEND = {plots.POSITION: "RightTop", plots.RESIDUAL: "RightTop",
-          plots.VOLTAGE: "RightTop", plots.TIMING: "RightTop"}
+#: Where the legends go: at the top, in the half the settled data leaves free (position and
+#: voltage settle near 0 between their limit lines; timing stays near 0 below its deadline
+#: line), and on the side that matters least: in a recording the right, away from the
+#: transient at the start; in a live plot the left, the oldest of the window, away from
+#: the newest rows and their markers (the fault that ends a run).
+LEGEND = {False: "RightTop", True: "LeftTop"}
 #: Other entities drawn on a plot: the rig's own record (virtual rig).
 EXTRA = {plots.POSITION: ["plots/rig_position"], plots.VOLTAGE: ["plots/rig_voltage"]}
 
@@ -29,11 +30,15 @@ EXTRA = {plots.POSITION: ["plots/rig_position"], plots.VOLTAGE: ["plots/rig_volt
 def default_blueprint(live: bool, window_s: float = LIVE_WINDOW_S) -> Any:
     import rerun.blueprint as rrb
 
-    ranges = None
-    if live:
-        ranges = [rrb.VisibleTimeRange(
-            layout.RIG_TIME, start=rrb.TimeRangeBoundary.cursor_relative(seconds=-window_s),
-            end=rrb.TimeRangeBoundary.cursor_relative(seconds=window_s * LIVE_LEAD))]
+    from rerun.encodings import TimeRange
+
+    ranges = axis_x = None
+    if live:  # the rows of the last window_s; the axis goes on a little past the newest
+        start = rrb.TimeRangeBoundary.cursor_relative(seconds=-window_s)
+        ranges = [rrb.VisibleTimeRange(layout.RIG_TIME, start=start,
+                                       end=rrb.TimeRangeBoundary.cursor_relative())]
+        axis_x = rrb.TimeAxis(view_range=TimeRange(start=start, end=rrb.TimeRangeBoundary.
+                                                   cursor_relative(seconds=window_s * LIVE_LEAD)))
     markers = [f"/{m}" for m in layout.MARKERS.values()]
 
     def plot(p: plots.Plot) -> Any:
@@ -42,10 +47,10 @@ def default_blueprint(live: bool, window_s: float = LIVE_WINDOW_S) -> Any:
             contents += markers
         kw: dict[str, Any] = {"origin": "/", "contents": contents, "name": p.title,
                               "plot_legend": rrb.PlotLegend(
-                                  getattr(rrb.components.Corner2D, LEGEND.get(p, "RightTop")),
+                                  getattr(rrb.components.Corner2D, LEGEND[live]),
                                   visible=True)}
         if ranges is not None:
-            kw["time_ranges"] = ranges
+            kw["time_ranges"], kw["axis_x"] = ranges, axis_x
         return rrb.TimeSeriesView(**kw)
 
     return rrb.Blueprint(
