@@ -171,7 +171,8 @@ def test_a_bad_overvoltage_limit_is_one_line_and_exit_2(text):
     assert "--overvoltage-v" in line and "Traceback" not in proc.stderr
 
 
-_RT_LINE = re.compile(r"rt(?: \(plant\))?: (SCHED_FIFO|affinity|mlockall|timer slack|cpu_dma_latency|gc): "
+_RT_LINE = re.compile(r"rt(?: \(plant\))?: "
+                      r"(SCHED_FIFO|affinity|mlockall|timer slack|cpu_dma_latency|gc): "
                       r"(done|not permitted) \((.*)\)")
 
 

@@ -27,6 +27,7 @@ moment the loop ended (the process's exit minus its telemetry close time), is th
 
     python tools/check_viewer.py                         # both modes, 60 s runs
     python tools/check_viewer.py --mode hub --duration 20 --out shots/
+    python tools/check_viewer.py --busy 1 --writers 1    # beside a loaded machine
 
 Screenshots (``MODE-live.png`` mid-run, ``MODE-end.png`` once caught up) and ``result.json``
 go to --out. Exit status: 0 when in every mode the viewer drew the run and was at most
@@ -56,6 +57,7 @@ from pathlib import Path
 from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
+from background_load import BackgroundLoad  # noqa: E402
 from tool_args import SHARED_SAFETY, OneLineParser, positive  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -408,7 +410,7 @@ def _follow(drv: Any, run: Proc, res: Result, args: argparse.Namespace, out: Pat
             res.dropped_blocks = tel.get("dropped_blocks")
             loop_end = (run.exited_at or now) - float(tel.get("close_s") or 0.0) - t0
             res.viewer_at_loop_end_s = _at(res.samples, loop_end)
-            res.lag_s = round(end_s - res.viewer_at_loop_end_s, 3)
+            res.lag_s = round(end_s - res.viewer_at_loop_end_s, 3) + 0.0  # no -0.0
             start = loop_end - end_s  # rig time 0, in this loop's wall clock (real time)
             during = [(w - start) - v for w, v in res.samples if start + 1.0 <= w <= loop_end]
             res.max_lag_during_run_s = round(max(during), 3) if during else None
@@ -472,8 +474,15 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--chromium", default=CHROMIUM, help=f"the browser (default {CHROMIUM})")
     p.add_argument("--chromedriver", default=CHROMEDRIVER,
                    help=f"its driver (default {CHROMEDRIVER})")
+    p.add_argument("--busy", type=int, default=0, metavar="N",
+                   help="busy CPU processes beside the checks (0)")
+    p.add_argument("--writers", type=int, default=0, metavar="N",
+                   help="processes writing and syncing a 64 MiB file in a loop beside the "
+                        "checks (0)")
     p.add_argument("--json", action="store_true", help="print result.json on stdout")
     args = p.parse_args(argv)
+    if args.busy < 0 or args.writers < 0:
+        p.error("--busy and --writers must be >= 0")
     args.extra = extra
     if args.duration * RATE_HZ < 2:
         p.error("--duration must cover at least 2 cycles (0.002 s)")
@@ -494,14 +503,15 @@ def main(argv: list[str] | None = None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     modes = ["web", "hub"] if args.mode == "both" else [args.mode]
     results = []
-    for mode in modes:
-        drv = browser(args.chromium, args.chromedriver)
-        try:
-            results.append(check(mode, args, drv, out))
-        finally:
-            drv.quit()
+    with BackgroundLoad(busy=args.busy, writers=args.writers) as beside:
+        for mode in modes:
+            drv = browser(args.chromium, args.chromedriver)
+            try:
+                results.append(check(mode, args, drv, out))
+            finally:
+                drv.quit()
     doc = {"duration_s": args.duration, "max_lag_s": args.max_lag_s,
-           "results": [asdict(r) for r in results]}
+           "beside": beside.describe(), "results": [asdict(r) for r in results]}
     (out / "result.json").write_text(json.dumps(doc, indent=1))
     for r in results:
         verdict = "ok" if r.ok else "FAILED: " + "; ".join(r.problems)
@@ -509,7 +519,8 @@ def main(argv: list[str] | None = None) -> int:
               f"{r.exit_status}); the viewer had {r.viewer_at_loop_end_s} s then: {r.lag_s} s "
               f"behind (during the run at most {r.max_lag_during_run_s} s), all of it "
               f"{r.catch_up_s} s later; {len(r.views)} views; {verdict}", file=sys.stderr)
-    print(f"check_viewer: screenshots and result.json in {out}", file=sys.stderr)
+    print(f"check_viewer: beside it: {doc['beside']}; screenshots and result.json in {out}",
+          file=sys.stderr)
     if args.json:
         print(json.dumps(doc))
     return 0 if all(r.ok for r in results) else 1

@@ -29,7 +29,6 @@ EXTRA = {plots.POSITION: ["plots/rig_position"], plots.VOLTAGE: ["plots/rig_volt
 
 def default_blueprint(live: bool, window_s: float = LIVE_WINDOW_S) -> Any:
     import rerun.blueprint as rrb
-
     from rerun.encodings import TimeRange
 
     ranges = axis_x = None
