@@ -124,7 +124,7 @@ def test_two_different_recordings_in_one_file_are_refused(tmp_path: Path):
     _one_line_exit_2(_cli("metrics", both), str(both), "recordings")
 
 
-@pytest.mark.parametrize("fraction", [0.5, 0.9, 0.99])
+@pytest.mark.parametrize("fraction", [0.3, 0.5])
 def test_a_truncated_file_is_refused_in_one_line(tmp_path: Path, fraction: float):
     data = SIM_041.read_bytes()
     cut = tmp_path / "cut.rrd"
@@ -133,6 +133,30 @@ def test_a_truncated_file_is_refused_in_one_line(tmp_path: Path, fraction: float
         read(cut)
     for args in (("metrics", cut), ("simulate", "--from", cut)):
         _one_line_exit_2(_cli(*args), str(cut), "truncated")
+
+
+@pytest.mark.parametrize("fraction", [0.9, 0.99])
+def test_a_file_cut_only_where_the_record_is_not_is_read_whole_with_a_warning(
+        tmp_path: Path, fraction: float):
+    """The fixture's last tenth is plot chunks and Rerun's footer: cut there, the file still
+    holds the record, its configuration and its summary, so it is read as a stream (no
+    footer), bit for bit the whole file's, and `metrics` says so in one warning line."""
+    whole = read(SIM_041)
+    data = SIM_041.read_bytes()
+    cut = tmp_path / "cut.rrd"
+    cut.write_bytes(data[: int(len(data) * fraction)])
+    rec = read(cut)
+    assert whole.note is None and rec.note is not None and "no Rerun footer" in rec.note
+    assert rec.rows.tobytes() == whole.rows.tobytes()
+    assert (rec.meta, rec.summary) == (whole.meta, whole.summary)
+    assert rec.extras.keys() == whole.extras.keys()
+    assert all(rec.extras[k].tobytes() == whole.extras[k].tobytes() for k in whole.extras)
+    got, want = _cli("metrics", cut), _cli("metrics", SIM_041)
+    assert (got.returncode, want.returncode) == (exitcodes.OK, exitcodes.OK), got.stderr
+    assert got.stdout.replace(str(cut), "F") == want.stdout.replace(str(SIM_041), "F")
+    (line,) = got.stderr.splitlines()
+    assert line.startswith(f"maglev-hil: warning: {cut}: no Rerun footer"), line
+    assert want.stderr == ""
 
 
 def test_a_recording_without_its_summary_is_refused_as_truncated(tmp_path: Path):

@@ -338,24 +338,63 @@ def test_a_viewer_that_listens_gets_every_block_and_one_that_goes_away_is_counte
     assert len([ln for ln in stderr.splitlines() if "warning: telemetry" in ln]) == 1, stderr
 
 
-def _received(saved: Path, out: Path, wait_s: float = 60.0):
-    """The run a Rerun client saved of a stream (`rerun --save`), once the file holds all of
-    it: such a file has no footer, so `rerun rrd optimize` writes one the reader takes."""
-    from maglev_hil.telemetry.viewer import viewer_command
-
-    cmd = viewer_command()
-    assert cmd is not None
+def _received(saved: Path, wait_s: float = 60.0):
+    """The run a Rerun client saved of a stream (`rerun --save`), read as it is, once the
+    file holds all of it. Such a file has no Rerun footer, so the reader reads it as a
+    stream (its note says so) when its configuration, summary and every row are in."""
     end = time.monotonic() + wait_s
+    last = "no file"
     while True:
         if saved.exists():
-            p = subprocess.run([*cmd, "rrd", "optimize", str(saved), "-o", str(out)],
-                               capture_output=True, timeout=60,
-                               env={**os.environ, "RUST_LOG": "off"})
-            if p.returncode == 0:
-                with contextlib.suppress(RecordingError):
-                    return read(out)  # a whole run: its summary (the last thing) is in
-        assert time.monotonic() < end, f"{saved}: no whole run within {wait_s:g} s"
+            try:
+                rec = read(saved)
+            except RecordingError as exc:  # the stream still arriving
+                last = str(exc)
+            else:
+                assert rec.note is not None and "no Rerun footer" in rec.note, rec.note
+                return rec
+        assert time.monotonic() < end, f"{saved}: no whole run within {wait_s:g} s: {last}"
         time.sleep(0.5)
+
+
+def test_a_saved_stream_that_lacks_a_block_is_refused_not_measured(tmp_path: Path):
+    """A live stream that dropped a block, saved by Rerun's own server: its summary is in,
+    but a third of its rows are not; the reader refuses it in one line, naming the count."""
+    from maglev_hil.telemetry.options import Output
+    from maglev_hil.telemetry.stream import Stream
+
+    rrd, saved = tmp_path / "sim.rrd", tmp_path / "saved.rrd"
+    p = subprocess.run([*PY, "simulate", "--duration", "0.3", "--record", str(rrd)],
+                       capture_output=True, text=True, timeout=120)
+    assert p.returncode == exitcodes.OK, p.stderr
+    whole = read(rrd)
+    n = whole.rows.size
+    port = free_port()
+    srv = _rerun_server(port, "--save", str(saved))
+    try:
+        s = Stream(Output("connect", f"rerun+http://127.0.0.1:{port}/relay"), whole.meta,
+                   "a-gap")
+        s.send(whole.rows[: n // 3])
+        s.send(whole.rows[2 * n // 3:])  # the middle third dropped
+        s.end({})
+        s.flush(30.0)
+        s.disconnect()
+        end, last = time.monotonic() + 60, ""
+        while "lacks" not in last:
+            assert time.monotonic() < end, last
+            time.sleep(0.5)
+            with contextlib.suppress(FileNotFoundError):
+                try:
+                    read(saved)
+                except RecordingError as exc:
+                    last = str(exc)
+                else:
+                    pytest.fail(f"{saved}: read whole with a third of its rows missing")
+    finally:
+        srv.kill()
+        srv.wait()
+    missing = 2 * n // 3 - n // 3
+    assert f"lacks {missing} of the run's {n} rows" in last and "\n" not in last, last
 
 
 def test_a_viewer_connected_to_receives_every_row_the_recording_holds(tmp_path: Path):
@@ -369,7 +408,7 @@ def test_a_viewer_connected_to_receives_every_row_the_recording_holds(tmp_path: 
         assert p.returncode == exitcodes.OK, p.stderr
         o = next(o for o in out["telemetry"]["outputs"] if o["output"] == "connect")
         assert (o["status"], o["dropped_blocks"], o["rows"]) == ("ok", 0, 2001), o
-        got = _received(saved, tmp_path / "optimized.rrd")
+        got = _received(saved)
     finally:
         srv.kill()
         srv.wait()
@@ -400,7 +439,7 @@ def test_a_client_of_serve_receives_the_whole_recording(tmp_path: Path):
                                    str(saved)], stdin=subprocess.DEVNULL,
                                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
                                   env={**env, "RUST_LOG": "off"})
-        got = _received(saved, tmp_path / "optimized.rrd")
+        got = _received(saved)
         sim.send_signal(signal.SIGINT)
         assert sim.wait(timeout=30) == 0
     finally:

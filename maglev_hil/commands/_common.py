@@ -21,7 +21,8 @@ from maglev_hil.argtypes import (
 from maglev_hil.config import DEFAULT_CONTROLLER, DEFAULT_PLANT
 
 __all__ = ["PROG", "Parser", "add_config_arguments", "bounded_int", "config_file",
-           "config_help", "fail", "finite_float", "non_negative_float", "positive_float"]
+           "config_help", "fail", "finite_float", "non_negative_float", "positive_float",
+           "warn"]
 
 PROG = "maglev-hil"
 
@@ -59,6 +60,11 @@ class Parser(argparse.ArgumentParser):
         self.print_usage(sys.stderr)
         print(f"{self.prog}: error: {message}", file=sys.stderr)
         raise SystemExit(exitcodes.BAD_INPUT)
+
+
+def warn(message: str) -> None:
+    """One warning line on stderr (the work goes on)."""
+    print(f"{PROG}: warning: {message}", file=sys.stderr, flush=True)
 
 
 def fail(message: str, status: int = exitcodes.BAD_INPUT) -> int:

@@ -9,7 +9,7 @@ from pathlib import Path
 
 from maglev_hil import exitcodes
 from maglev_hil.commands import run as run_command
-from maglev_hil.commands._common import PROG, fail, positive_float
+from maglev_hil.commands._common import PROG, fail, positive_float, warn
 from maglev_hil.config import CONFIG_DIR, load_plant
 from maglev_hil.deps import require
 from maglev_hil.files import check_writable, write_text
@@ -155,9 +155,12 @@ def _read(path: Path):  # noqa: ANN202 - identify.Record (imported lazily)
     from maglev_hil.telemetry.reader import RecordingError, read
 
     try:
-        return identify.record_from_rows(read(path).rows, str(path))
+        rec = read(path)
     except RecordingError as exc:
         raise identify.RecordError(str(exc)) from None
+    if rec.note:
+        warn(rec.note)
+    return identify.record_from_rows(rec.rows, str(path))
 
 
 def _write(out: Path, result, pc) -> list[Path]:  # noqa: ANN001

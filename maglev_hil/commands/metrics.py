@@ -11,7 +11,7 @@ from pathlib import Path
 from typing import Any
 
 from maglev_hil import exitcodes, records
-from maglev_hil.commands._common import fail
+from maglev_hil.commands._common import fail, warn
 from maglev_hil.files import staged
 from maglev_hil.metrics import aggregate
 
@@ -49,6 +49,8 @@ def load_scores(files: list[Path]) -> list[dict[str, Any]] | str:
     for f in files:
         try:
             rec = read(f)
+            if rec.note:
+                warn(rec.note)
             out.append({**score(rec), "_rows": rec.rows, "_timing": rec.timing,
                         "_meta": rec.meta})
         except RecordingError as exc:

@@ -18,6 +18,7 @@ from maglev_hil.commands._common import (
     fail,
     non_negative_float,
     positive_float,
+    warn,
 )
 from maglev_hil.config import (
     DEFAULT_CONTROLLER,
@@ -179,6 +180,8 @@ def main(args: argparse.Namespace) -> int:
         rec = read(args.from_file)
     except RecordingError as exc:
         return fail(f"--from: {exc}")
+    if rec.note:
+        warn(f"--from: {rec.note}")
     if rec.kind not in ("simulate", "run"):
         return fail(f"--from {args.from_file}: a recording of kind {rec.kind!r}; simulate "
                     "re-runs recordings of simulate and of the main job")

@@ -8,7 +8,10 @@ the record, a truncated one, one holding two recordings (a file concatenated wit
 Rerun reads that as one stream, with every cycle twice), one whose configuration document is
 malformed. The completeness check is our own, so it holds under every rerun-sdk: a run's
 summary document is the last thing its recording gets (`stream.RerunStream.end`), so a file
-without it was cut short; Rerun's own warning of a missing footer (0.47) is refused too.
+without it was cut short. A file without Rerun's footer (rerun-sdk 0.47 warns of it) is a
+stream someone saved, `rerun --save` most often, which never writes one: it is read when it
+holds the whole run, its summary and every cycle from 0 to the last (a live stream that
+dropped blocks has a gap, and is refused rather than measured with rows missing).
 """
 
 from __future__ import annotations
@@ -42,6 +45,8 @@ class Recording:
     rows: np.ndarray
     extras: dict[str, np.ndarray] = field(default_factory=dict)  # timing_*, rig_* arrays
     summary: dict[str, Any] = field(default_factory=dict)
+    #: A line for the user when the file was read as a saved stream (no Rerun footer)
+    note: str | None = None
 
     @property
     def timing(self) -> dict[str, np.ndarray]:
@@ -115,15 +120,16 @@ def read(path: str | Path) -> Recording:
             raise RecordingError(f"{p}: not a readable Rerun recording: truncated "
                                  f"(Rerun: {first})") from None
         raise RecordingError(f"{p}: not a readable Rerun recording ({first})") from None
-    for w in caught:
-        text = " ".join(str(w.message).split())
-        if "truncat" in text.lower() or "footer" in text.lower():
-            raise RecordingError(f"{p}: not a readable Rerun recording: truncated "
-                                 f"(Rerun: {text[:120]})")
+    no_footer = any("footer" in str(w.message).lower() or "truncat" in str(w.message).lower()
+                    for w in caught)
     by_entity: dict[str, list[Any]] = {}
     for c in chunks:
         by_entity.setdefault(c.entity_path.lstrip("/"), []).append(c)
     meta = _document(by_entity.get(layout.CONFIG, []))
+    if no_footer and meta is None:
+        raise RecordingError(f"{p}: not a readable Rerun recording: truncated, or not one "
+                             f"maglev-hil wrote (no Rerun footer, and no /{layout.CONFIG} "
+                             "document)")
     if not meta_mod.is_ours(meta):
         raise RecordingError(f"{p}: a Rerun recording, but not one maglev-hil wrote "
                              f"(no /{layout.CONFIG} document of format {meta_mod.FORMAT!r})")
@@ -148,13 +154,30 @@ def read(path: str | Path) -> Recording:
         raise RecordingError(f"{p}: truncated: it ends before the run's summary (the file "
                              f"was cut short, or the run's writer died; {rows.size} rows "
                              "read)")
+    if no_footer and (missing := _missing_cycles(rows)):
+        raise RecordingError(f"{p}: a saved stream (no Rerun footer) that lacks {missing} of "
+                             f"the run's {missing + rows.size} rows (blocks the stream "
+                             "dropped): refused, not measured with rows missing")
     extras: dict[str, np.ndarray] = {}
     for prefix in layout.EXTRA_PREFIXES:
         cols = _columns(by_entity.get(layout.extra_entity(prefix), []),
                         index=layout.extra_row_timeline(prefix), prefix=f"{prefix}_")
         cols.pop(layout.extra_row_timeline(prefix), None)
         extras.update(cols)
-    return Recording(p, meta, rows, extras, summary if isinstance(summary, dict) else {})
+    note = None
+    if no_footer:
+        note = (f"{p}: no Rerun footer (a stream saved by `rerun --save`, or a file cut "
+                "short): read as a stream, its configuration, summary and all "
+                f"{rows.size} rows of the record whole")
+    return Recording(p, meta, rows, extras, summary if isinstance(summary, dict) else {},
+                     note)
+
+
+def _missing_cycles(rows: np.ndarray) -> int:
+    """How many rows are absent between cycle 0 and the last one (rows hold each cycle once
+    and the final command's row after the last cycle, `_duplicate_cycle` checked)."""
+    cycles = np.unique(rows["cycle"])
+    return int(cycles[-1]) + 1 - cycles.size if cycles.size else 0
 
 
 def stream_rows(path: str | Path) -> np.ndarray:
