@@ -31,7 +31,8 @@ MEANINGS: dict[int, str] = {
                      "job sends the safe command first), or study's --scheduler",
     LOG_INCOMPLETE: "the run ended but its record is incomplete (a --log or --record file "
                     "could not be written, or the logging process died); the summary says "
-                    "how many rows are missing",
+                    "how many rows are missing. Also: the logging process could not start, "
+                    "and nothing was run",
 }
 
 HELP_WIDTH = 88  # columns of the hand-laid parts of --help (descriptions, epilogs)

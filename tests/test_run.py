@@ -206,3 +206,20 @@ def test_a_real_time_run_has_one_thread_and_logs_every_cycle(tmp_path: Path,
     pre = summary["preflight"]  # measured before arming, on the loop's own wait
     assert pre is not None and 0.0 < pre["max_wake_latency_us"] < 1e6
     assert (pre["warning"] is None) == (pre["max_wake_latency_us"] <= 2500.0)
+
+
+def test_the_logging_ring_needs_no_file_a_run_under_a_small_file_size_limit_completes():
+    """The ring is anonymous shared memory, not a /dev/shm file: under RLIMIT_FSIZE of 4 KiB
+    (a quarter of a percent of the ring) the main job runs and exits 0. The named segment it
+    replaced failed there with a traceback (ftruncate: File too large)."""
+    import resource
+
+    def small_files() -> None:
+        resource.setrlimit(resource.RLIMIT_FSIZE, (4096, 4096))
+
+    p = subprocess.run([sys.executable, "-m", "maglev_hil", "--transport", "virtual",
+                        "--free-run", "--duration", "0.2", "--json"], preexec_fn=small_files,
+                       capture_output=True, text=True, timeout=120)
+    assert p.returncode == exitcodes.OK and "Traceback" not in p.stderr, p.stderr
+    out = json.loads(p.stdout)
+    assert out["timing"]["cycles"] == 200, out["timing"]

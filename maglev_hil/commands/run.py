@@ -425,8 +425,13 @@ def _run(args: argparse.Namespace, stop: _Stop) -> int:
     show = sys.stderr.isatty() if args.progress is None else args.progress
     # the logging process is forked before the link is opened and before any real-time step,
     # so it inherits neither; its start is not part of the loop's timing
-    recorder = Recorder(parts.sinks, progress=ProgressSpec(args.duration, sys.stderr.isatty())
-                        if show else None, cpus=_logging_cpus(args, traits.free_run))
+    try:
+        recorder = Recorder(parts.sinks, progress=ProgressSpec(args.duration,
+                                                               sys.stderr.isatty())
+                            if show else None, cpus=_logging_cpus(args, traits.free_run))
+    except OSError as exc:  # no memory for the ring, no process for the logging (limits)
+        return fail(f"the logging process could not start: {exc.strerror or exc}; nothing "
+                    "was run", exitcodes.LOG_INCOMPLETE)
     if (status := _connect(args, transport)) is not None:
         recorder.close()
         return status

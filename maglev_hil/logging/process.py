@@ -102,7 +102,6 @@ class Recorder:
         # waiting at exit for a child that ignores SIGTERM: kill it first
         mp.util.Finalize(self, _kill, args=(self._proc,), exitpriority=10)
         child_conn.close()
-        self.ring.unlink()  # both sides have it mapped; no name left behind whatever happens
         self._result: LogResult | None = None
 
     @property

@@ -6,12 +6,15 @@ process) copies rows [TAIL, HEAD), then advances TAIL. Each counter has one writ
 is written before the HEAD that publishes it (x86 and ARM64 keep an aligned 8-byte store
 whole; the consumer reads HEAD before the rows), so no lock is needed. When the ring is full
 the producer drops the row and counts it: the loop never waits for the consumer.
+
+The memory is an anonymous shared mapping, inherited by the logging process it is forked
+into: no name in /dev/shm to leave behind or to unlink, and no resource tracker process.
 """
 
 from __future__ import annotations
 
 import contextlib
-from multiprocessing import shared_memory
+import mmap
 
 import numpy as np
 
@@ -28,24 +31,16 @@ class SharedRing:
         if capacity < 1 or capacity & (capacity - 1):
             raise ValueError(f"capacity must be a power of two, got {capacity}")
         self.capacity = capacity
-        self._shm = shared_memory.SharedMemory(create=True,
-                                               size=HEADER_BYTES + capacity * ROW.size)
-        self.name = self._shm.name
-        buf = self._shm.buf
-        assert buf is not None, "a new segment is mapped"  # None only once it is closed
-        self._buf: memoryview = buf
+        # anonymous memory is zeroed: the header starts at 0. OSError when it cannot be mapped
+        self._map = mmap.mmap(-1, HEADER_BYTES + capacity * ROW.size,
+                              flags=mmap.MAP_SHARED | mmap.MAP_ANONYMOUS)
+        self._buf: memoryview = memoryview(self._map)
         self.header = self._buf[:HEADER_BYTES].cast("q")
-        for i in range(len(self.header)):
-            self.header[i] = 0
         self.rows = np.ndarray((capacity,), DTYPE, buffer=self._buf, offset=HEADER_BYTES)
         self._mask = capacity - 1
         self._pack = ROW.pack_into
         self.head = 0  # the producer's copy of HEAD
         self.dropped = 0
-
-    def unlink(self) -> None:
-        """Remove the segment's name (mappings stay valid): call once the consumer has it."""
-        self._shm.unlink()
 
     def push(self, *row: object) -> bool:
         """Write one row without blocking; False (counted in DROPPED) if the ring is full."""
@@ -84,6 +79,7 @@ class SharedRing:
             return
         self.rows = None  # type: ignore[assignment]
         self.header.release()
+        self._buf.release()
         self._buf = None  # type: ignore[assignment]
         with contextlib.suppress(BufferError):  # a view still exported: unmapped at exit
-            self._shm.close()
+            self._map.close()
