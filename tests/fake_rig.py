@@ -44,6 +44,8 @@ from firmware_protocol import (
 NODE = 1
 #: The Arm tag of the other host whose session `Script.armed_by_another` runs.
 OTHER_TAG = 0x5A5A
+#: `maglev-hil rig`'s default --rt-priority, the fake rig's (`_keep_time_as_a_rig_does`)
+RIG_PRIORITY = 70
 
 
 @dataclass
@@ -96,6 +98,23 @@ class _Slcan:
     @staticmethod
     def line(arb: int, data: bytes) -> bytes:
         return b"t%03X%d" % (arb, len(data)) + data.hex().upper().encode() + b"\r"
+
+
+def _keep_time_as_a_rig_does() -> None:
+    """The fake rig's thread takes a rig's real-time set-up where it is permitted: SCHED_FIFO
+    at the rig's default priority, pinned to the rig's CPU (both per thread on Linux), as
+    `maglev-hil rig` and a firmware's clock do. A loaded machine then cannot starve it of
+    its frames (it sleeps in select between them), which made the host see a silent rig
+    instead of the lie under test. Not permitted, it runs as an ordinary thread."""
+    from maglev_hil.realtime import rig_cpu
+
+    cpu = rig_cpu()
+    try:
+        if cpu is not None:
+            os.sched_setaffinity(0, {cpu})
+        os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(RIG_PRIORITY))
+    except (AttributeError, OSError):
+        pass
 
 
 class FakeRig:
@@ -162,7 +181,9 @@ class FakeRig:
             self._out += self._slcan.line(arb, bytes((data[0] ^ 0x5A,)) + data[1:])
 
     def _flush(self) -> None:
-        while self._out:
+        """Write what is queued; a full pty (a host that has exited reads nothing) waits,
+        until the rig is stopped: then what is left is dropped, as a rig's would be."""
+        while self._out and not self._stop.is_set():
             try:
                 n = os.write(self.master, self._out)
             except BlockingIOError:
@@ -282,6 +303,7 @@ class FakeRig:
                     self._command(m, now)
 
     def _run(self) -> None:
+        _keep_time_as_a_rig_does()
         sc = self.script
         period = sc.period_us * 1000
         t0 = time.monotonic_ns()

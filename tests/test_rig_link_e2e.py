@@ -226,7 +226,11 @@ def test_a_silent_rig_is_a_sensor_timeout_within_its_cycles(tmp_path, resting_ri
     assert fault["kind"] == "sensor_timeout", fault
     h = load_log(hlog)
     used = np.flatnonzero(h["flags"] & records.FLAG_FRAME)
-    assert h["slot"][-2] - h["slot"][used[-1]] == 200  # the last row is the final command
+    # the last row is the final command; the fault's cycle is the first whose slot is 200
+    # or more after the last frame's (a host stall across that moment skips slots, so the
+    # fault can come later than 200 slots after it, never earlier, never a cycle late)
+    since = h["slot"][-3:-1] - h["slot"][used[-1]]
+    assert since[0] < 200 <= since[1], since
     # silent from frame 3000 after the Arm: 3 s of rig time into the armed run
     assert 2.88 - ARM_WAIT_S <= _armed_run_s(hlog) < 3.00
 
