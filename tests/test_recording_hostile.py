@@ -173,3 +173,35 @@ def test_a_recording_without_its_summary_is_refused_as_truncated(tmp_path: Path)
     s.disconnect()
     with pytest.raises(RecordingError, match="truncated: it ends before the run's summary"):
         read(path)
+
+
+@pytest.mark.parametrize("flaw", ["fewer rows than counted", "a negative cycle",
+                                  "two final rows"])
+def test_a_record_that_is_not_the_whole_run_is_refused_in_one_line(tmp_path: Path, flaw: str):
+    """Written through the project's own stream (footer and all): a summary that counts
+    more rows than the file holds, a cycle below 0, or the run's final command twice. The
+    reader and `metrics` refuse each in one line, exit 2, never measuring what is there."""
+    from maglev_hil import records
+    from maglev_hil.telemetry.options import Output
+    from maglev_hil.telemetry.stream import Stream
+
+    rows = read(RUN_041).rows.copy()
+    n, counted = rows.size, rows.size
+    if flaw == "fewer rows than counted":
+        counted = n + 40
+    elif flaw == "a negative cycle":
+        rows["cycle"][0] = -1
+    else:
+        rows["flags"][-2] |= records.FLAG_FINAL
+    path = tmp_path / "flawed.rrd"
+    s = Stream(Output("record", str(path)), read(RUN_041).meta, "flawed")
+    s.send(rows)
+    s.end({"record_rows": counted})
+    s.flush(30.0)
+    s.disconnect()
+    words = {"fewer rows than counted": f"holds {n} of the run's {n + 40} rows",
+             "a negative cycle": "a row of cycle -1",
+             "two final rows": "2 rows are flagged as the run's final command"}[flaw]
+    with pytest.raises(RecordingError, match="incomplete: "):
+        read(path)
+    _one_line_exit_2(_cli("metrics", path), str(path), words)

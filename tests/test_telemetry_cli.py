@@ -357,9 +357,11 @@ def _received(saved: Path, wait_s: float = 60.0):
         time.sleep(0.5)
 
 
-def test_a_saved_stream_that_lacks_a_block_is_refused_not_measured(tmp_path: Path):
-    """A live stream that dropped a block, saved by Rerun's own server: its summary is in,
-    but a third of its rows are not; the reader refuses it in one line, naming the count."""
+@pytest.mark.parametrize("lost", ["middle", "end"])
+def test_a_saved_stream_that_lacks_a_block_is_refused_not_measured(tmp_path: Path, lost: str):
+    """A live stream that dropped blocks, saved by Rerun's own server: its summary is in,
+    but a third of its rows are not (in the middle, or the last third: no gap to see); the
+    reader refuses it in one line, naming the count the summary gives."""
     from maglev_hil.telemetry.options import Output
     from maglev_hil.telemetry.stream import Stream
 
@@ -375,12 +377,15 @@ def test_a_saved_stream_that_lacks_a_block_is_refused_not_measured(tmp_path: Pat
         s = Stream(Output("connect", f"rerun+http://127.0.0.1:{port}/relay"), whole.meta,
                    "a-gap")
         s.send(whole.rows[: n // 3])
-        s.send(whole.rows[2 * n // 3:])  # the middle third dropped
-        s.end({})
+        if lost == "middle":
+            s.send(whole.rows[2 * n // 3:])
+        else:
+            s.send(whole.rows[n // 3: 2 * n // 3])
+        s.end({"record_rows": n})  # as the sink ends a stream: the rows the run gave it
         s.flush(30.0)
         s.disconnect()
         end, last = time.monotonic() + 60, ""
-        while "lacks" not in last:
+        while "incomplete" not in last:
             assert time.monotonic() < end, last
             time.sleep(0.5)
             with contextlib.suppress(FileNotFoundError):
@@ -393,8 +398,9 @@ def test_a_saved_stream_that_lacks_a_block_is_refused_not_measured(tmp_path: Pat
     finally:
         srv.kill()
         srv.wait()
-    missing = 2 * n // 3 - n // 3
-    assert f"lacks {missing} of the run's {n} rows" in last and "\n" not in last, last
+    missing = n - (2 * n // 3) if lost == "end" else 2 * n // 3 - n // 3
+    assert f"incomplete: holds {n - missing} of the run's {n} rows" in last, last
+    assert "\n" not in last
 
 
 def test_a_viewer_connected_to_receives_every_row_the_recording_holds(tmp_path: Path):

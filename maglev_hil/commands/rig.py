@@ -148,8 +148,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                         "hosts of another major are refused)")
     r.add_argument("--rt", action=argparse.BooleanOptionalAction, default=True,
                    help="real-time set-up where permitted, as the host's (SCHED_FIFO, CPU, "
-                        "mlockall, timer slack; one rt: line per step on stderr; the C rig "
-                        "and its plant too; default: --rt)")
+                        "mlockall, timer slack, a CPU idle exit latency of 0; one rt: line "
+                        "per step on stderr; the C rig and its plant too; default: --rt)")
     r.add_argument("--rt-priority", metavar="P", type=bounded_int(1, 99), default=70,
                    help="SCHED_FIFO priority with --rt (default: 70, below the host's 80)")
     r.add_argument("--cpu", metavar="N", type=bounded_int(0), default=None,

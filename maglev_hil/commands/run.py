@@ -97,7 +97,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "controller config's period_s, 1000 for every packaged one)")
     g.add_argument("--rt", action=argparse.BooleanOptionalAction, default=True,
                    help="real-time set-up where permitted: SCHED_FIFO, CPU affinity, mlockall, "
-                        "timer slack, gc frozen and off; each step reports done / not "
+                        "timer slack, a CPU idle exit latency of 0 (the machine's idle CPUs "
+                        "poll for the run: more power), gc frozen and off; each step reports "
+                        "done / not "
                         "permitted and the run goes on without it (default: --rt; ignored "
                         "with --free-run, which must not hog a CPU at RT priority)")
     g.add_argument("--rt-priority", metavar="P", type=int, default=80,

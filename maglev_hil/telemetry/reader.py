@@ -10,8 +10,10 @@ malformed. The completeness check is our own, so it holds under every rerun-sdk:
 summary document is the last thing its recording gets (`stream.RerunStream.end`), so a file
 without it was cut short. A file without Rerun's footer (rerun-sdk 0.47 warns of it) is a
 stream someone saved, `rerun --save` most often, which never writes one: it is read when it
-holds the whole run, its summary and every cycle from 0 to the last (a live stream that
-dropped blocks has a gap, and is refused rather than measured with rows missing).
+holds the whole run. Every recording's summary counts the rows the run gave its output
+(`record_rows`), and a file that holds another number is refused rather than measured with
+rows missing (a live stream that dropped blocks, at its start, middle or end); a file
+older than that count must hold its cycles from 0 to the last.
 """
 
 from __future__ import annotations
@@ -154,10 +156,9 @@ def read(path: str | Path) -> Recording:
         raise RecordingError(f"{p}: truncated: it ends before the run's summary (the file "
                              f"was cut short, or the run's writer died; {rows.size} rows "
                              "read)")
-    if no_footer and (missing := _missing_cycles(rows)):
-        raise RecordingError(f"{p}: a saved stream (no Rerun footer) that lacks {missing} of "
-                             f"the run's {missing + rows.size} rows (blocks the stream "
-                             "dropped): refused, not measured with rows missing")
+    if (why := _incomplete(rows, summary, no_footer)) is not None:
+        raise RecordingError(f"{p}: incomplete: {why}: refused, not measured with rows "
+                             "missing")
     extras: dict[str, np.ndarray] = {}
     for prefix in layout.EXTRA_PREFIXES:
         cols = _columns(by_entity.get(layout.extra_entity(prefix), []),
@@ -173,11 +174,26 @@ def read(path: str | Path) -> Recording:
                      note)
 
 
-def _missing_cycles(rows: np.ndarray) -> int:
-    """How many rows are absent between cycle 0 and the last one (rows hold each cycle once
-    and the final command's row after the last cycle, `_duplicate_cycle` checked)."""
-    cycles = np.unique(rows["cycle"])
-    return int(cycles[-1]) + 1 - cycles.size if cycles.size else 0
+def _incomplete(rows: np.ndarray, summary: Any, no_footer: bool) -> str | None:
+    """What the record lacks, or None. The summary's `record_rows` (the rows the run gave
+    this output) must be the rows read; a file older than that count, without a footer,
+    must hold its cycles from 0 to the last, each once. At most one final row, either way
+    (rows are in cycle order, no cycle twice: `_duplicate_cycle`)."""
+    final = (rows["flags"] & records.FLAG_FINAL) != 0
+    if rows.size and int(rows["cycle"].min()) < 0:
+        return f"a row of cycle {int(rows['cycle'].min())} (cycles count from 0)"
+    if (n_final := int(final.sum())) > 1:
+        return f"{n_final} rows are flagged as the run's final command (one at most)"
+    want = summary.get("record_rows") if isinstance(summary, dict) else None
+    if isinstance(want, int) and not isinstance(want, bool):
+        return None if rows.size == want else (f"holds {rows.size} of the run's {want} rows "
+                                               "(a stream that dropped blocks, or a file cut "
+                                               "short)")
+    cyc = rows["cycle"][~final]
+    if no_footer and cyc.size and (cyc[0] != 0 or cyc[-1] != cyc.size - 1):
+        return (f"holds {cyc.size} cycles, but they are numbered from {int(cyc[0])} to "
+                f"{int(cyc[-1])} (a stream that dropped blocks, or a file cut short)")
+    return None
 
 
 def stream_rows(path: str | Path) -> np.ndarray:

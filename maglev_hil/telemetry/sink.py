@@ -374,7 +374,9 @@ class RerunSink:
             if stop:
                 break
             self._stop.wait(SEND_INTERVAL_S if live else RECORD_SEND_INTERVAL_S)
-        stream.end(self._extra)
+        # the summary counts the rows the run gave this output: a reader of a saved stream
+        # tells a whole one from one that lost blocks (reader._incomplete)
+        stream.end({**self._extra, "record_rows": self.rows})
         self.chunks = stream.chunks
         self._phase = "delivering the last blocks"
         budget = RECORD_CLOSE_S - 1.0 if not live else LIVE_CLOSE_S - 0.25
