@@ -145,6 +145,9 @@ def read(path: str | Path) -> Recording:
         raise RecordingError(f"{p}: holds two recordings of one run (a file concatenated "
                              "with itself or a copy?): refused, not merged")
     rows = _rows(by_entity.get(layout.RECORD, []))
+    if rows is None and no_footer:
+        raise RecordingError(f"{p}: not a readable Rerun recording: truncated (no Rerun "
+                             f"footer, and no /{layout.RECORD}: cut before its first row)")
     if rows is None:
         raise RecordingError(f"{p}: a maglev-hil recording without its record "
                              f"(/{layout.RECORD}): the run wrote no cycle")
