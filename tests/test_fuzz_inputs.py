@@ -8,6 +8,8 @@ prints the figures (cases tried, the slowest load, tracebacks).
 
 from __future__ import annotations
 
+import copy
+import functools
 import os
 import time
 from collections.abc import Callable
@@ -90,13 +92,25 @@ def values() -> st.SearchStrategy[Any]:
                      st.text(max_size=20), st.lists(st.floats(), max_size=5))
 
 
+#: libyaml's emitter where PyYAML has it: writing a variant (one holds a list of 10,000
+#: values) was most of a case's time with the pure-Python one; the loaders under test
+#: still read it with their own loader
+_DUMPER = getattr(yaml, "CSafeDumper", yaml.SafeDumper)
+
+
+@functools.cache
+def _base(path: Path) -> Any:
+    """A shipped file, parsed once (each variant is a deep copy of it)."""
+    return yaml.safe_load(path.read_text(encoding="utf-8")) or {}
+
+
 def attempt(name: str, dotted: str, value: Any, d: Path) -> float:
     """Load one variant; records its time and anything other than a clean outcome; returns
     the CPU seconds it took."""
     base, _, load = TARGETS[name]
-    data = put(yaml.safe_load(base.read_text(encoding="utf-8")) or {}, dotted, value)
+    data = put(copy.deepcopy(_base(base)), dotted, value)
     path = d / f"{name}.yaml"
-    path.write_text(yaml.safe_dump(data, width=1 << 20), encoding="utf-8")
+    path.write_text(yaml.dump(data, Dumper=_DUMPER, width=1 << 20), encoding="utf-8")
     t0, c0 = time.perf_counter(), time.process_time()
     try:
         load(path)
