@@ -38,7 +38,7 @@ from can.util import cast_from_string, load_config
 from maglev_hil.argtypes import bounded_int
 from maglev_hil.link.codec import HOST_RECEIVES, CanFraming, Message
 from maglev_hil.link.opening import OPEN_HINTS, open_failure
-from maglev_hil.transport.base import LinkLostError, TransportOpenError
+from maglev_hil.transport.base import LinkLostError, TransportOpenError, one_line
 from maglev_hil.transport.factory import BackendFactory, LinkContext, option
 from maglev_hil.transport.wire import (
     WireOptions,
@@ -103,9 +103,9 @@ class CanTransport(WireTransport):
             if '"None"' in str(exc):  # no source named one
                 config = {}
             else:
-                raise TransportOpenError(f"can: {_why(exc)}") from None
+                raise TransportOpenError(f"can: {one_line(exc)}") from None
         except (can.CanError, ValueError, TypeError, OSError) as exc:
-            raise TransportOpenError(f"can: bad configuration: {_why(exc)}") from None
+            raise TransportOpenError(f"can: bad configuration: {one_line(exc)}") from None
         if not config.get("interface"):
             raise TransportOpenError("can: no interface: give --interface, set CAN_INTERFACE, "
                                      "or name one in a python-can config file")
@@ -141,7 +141,7 @@ class CanTransport(WireTransport):
             bus.send(can.Message(arbitration_id=arb, data=data, is_extended_id=False),
                      timeout=self._send_timeout)
         except (can.CanError, OSError, ValueError) as exc:
-            raise LinkLostError(f"{self.where}: send failed: {_why(exc)}") from None
+            raise LinkLostError(f"{self.where}: send failed: {one_line(exc)}") from None
 
     def _link_poll(self, timeout_s: float) -> int:
         bus = self.bus
@@ -175,7 +175,7 @@ class CanTransport(WireTransport):
                     if time.monotonic() > end + 0.001:
                         break
         except (can.CanError, OSError) as exc:
-            raise LinkLostError(f"{self.where}: receive failed: {_why(exc)}") from None
+            raise LinkLostError(f"{self.where}: receive failed: {one_line(exc)}") from None
         if out:  # python-can's Message and the decoder's objects: per frame, theirs
             now = time.monotonic_ns()
             for m in out:
@@ -219,11 +219,6 @@ def _open_bus(config: dict[str, Any]) -> Any:
 
         return open_bus(config)
     return can.Bus(**config)
-
-
-def _why(exc: BaseException) -> str:
-    text = " ".join(str(exc).split()) or type(exc).__name__
-    return text if len(text) <= 200 else text[:200] + "..."
 
 
 @dataclass(frozen=True)

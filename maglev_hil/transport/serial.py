@@ -33,7 +33,7 @@ from maglev_hil.argtypes import bounded_int
 from maglev_hil.link.codec import Message, SerialFraming
 from maglev_hil.link.opening import open_failure
 from maglev_hil.link.serial_rx import READ_MAX, CommandFrame, SerialReader
-from maglev_hil.transport.base import LinkLostError, TransportOpenError
+from maglev_hil.transport.base import LinkLostError, TransportOpenError, one_line
 from maglev_hil.transport.factory import BackendFactory, LinkContext, option
 from maglev_hil.transport.wire import (
     WireOptions,
@@ -91,7 +91,7 @@ class SerialTransport(WireTransport):
             port.set_low_latency_mode(True)
             self.low_latency = "on"
         except (AttributeError, NotImplementedError, ValueError, OSError) as exc:
-            self.low_latency = f"not offered ({_why(exc)})"
+            self.low_latency = f"not offered ({one_line(exc)})"
         try:
             fd = port.fileno()
             self._fd = fd if isinstance(fd, int) else None
@@ -207,13 +207,7 @@ class SerialTransport(WireTransport):
         pty whose rig process died), whichever of the two meets it first."""
         if isinstance(exc, OSError) and exc.errno == errno.EIO:
             return LinkLostError(f"{self.where}: the port hung up (rig gone?)")
-        return LinkLostError(f"{self.where}: {what} failed: {_why(exc)}")
-
-
-def _why(exc: BaseException) -> str:
-    """One line of an exception (pyserial's messages may span lines)."""
-    text = " ".join(str(exc).split()) or type(exc).__name__
-    return text if len(text) <= 200 else text[:200] + "..."
+        return LinkLostError(f"{self.where}: {what} failed: {one_line(exc)}")
 
 
 @dataclass(frozen=True)
