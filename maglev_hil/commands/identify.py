@@ -9,7 +9,7 @@ from pathlib import Path
 
 from maglev_hil import exitcodes
 from maglev_hil.commands import run as run_command
-from maglev_hil.commands._common import PROG, fail, positive_float, warn
+from maglev_hil.commands._common import fail, positive_float, warn
 from maglev_hil.config import CONFIG_DIR, load_plant
 from maglev_hil.deps import require
 from maglev_hil.files import check_writable, write_text
@@ -123,9 +123,9 @@ def _identify(args: argparse.Namespace, pc) -> int:  # noqa: ANN001 - config.Pla
             print("wrote " + ", ".join(str(p) for p in written))
     for what in ("gap_sign", "delay"):
         if result.margins[what] < 10.0:
-            print(f"{PROG}: warning: the {what.replace('_', ' ')} is not clear from this "
-                  f"record (chi-square margin {result.margins[what]:.3g} < 10): record longer "
-                  "or with more excitation", file=sys.stderr)
+            warn(f"the {what.replace('_', ' ')} is not clear from this record (chi-square "
+                 f"margin {result.margins[what]:.3g} < 10): record longer or with more "
+                 "excitation")
     return exitcodes.OK
 
 

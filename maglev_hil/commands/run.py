@@ -32,6 +32,7 @@ from maglev_hil.commands._common import (
     config_help,
     fail,
     finite_float,
+    warn,
 )
 from maglev_hil.config import ConfigError, load_controller, load_plant
 from maglev_hil.control import build_controller, build_estimator
@@ -266,9 +267,8 @@ def _build(args: argparse.Namespace) -> _Parts | int:
         prearm = cached_check(cc, pc, period_s)
         if prearm.warnings:  # slow but stable: the run goes ahead, the user is told
             more = len(prearm.warnings) - 1
-            print(f"maglev-hil: warning: {prearm.warnings[0]}"
-                  + (f" (and {more} more case{'s' if more > 1 else ''})" if more else ""),
-                  file=sys.stderr, flush=True)
+            warn(prearm.warnings[0]
+                 + (f" (and {more} more case{'s' if more > 1 else ''})" if more else ""))
         if args.excite:
             from maglev_hil.identify import excitation
             controller = _PerCycleController(controller,
@@ -456,7 +456,7 @@ def _run(args: argparse.Namespace, stop: _Stop) -> int:
                                                        abs(parts.sc.max_v)))
             armed = True
             for line in warnings:
-                print(f"maglev-hil: warning: {line}", file=sys.stderr, flush=True)
+                warn(line)
     except TransportError as exc:
         _abandon(rt, transport, recorder)
         return fail(str(exc), exitcodes.TRANSPORT_ERROR)
@@ -498,7 +498,10 @@ def _preflight(spin_us: float, watchdog_s: float) -> dict[str, Any] | None:
     worst_s = preflight_latency(PREFLIGHT_S, spin_ns=int(spin_us * 1e3))
     warning = preflight_warning(worst_s, watchdog_s)
     line = preflight_line(worst_s, watchdog_s, PREFLIGHT_S)
-    print(f"maglev-hil: warning: {line}" if warning else line, file=sys.stderr, flush=True)
+    if warning:
+        warn(line)
+    else:
+        print(line, file=sys.stderr, flush=True)
     return {"max_wake_latency_us": worst_s * 1e6, "window_s": PREFLIGHT_S,
             "rig_watchdog_ms": watchdog_s * 1e3, "could_drive_rig": warning is None,
             "warning": warning}

@@ -10,12 +10,12 @@ from pathlib import Path
 
 from maglev_hil import exitcodes
 from maglev_hil.commands._common import (
-    PROG,
     bounded_int,
     config_file,
     config_help,
     fail,
     positive_float,
+    warn,
 )
 from maglev_hil.deps import pyplot, require
 from maglev_hil.telemetry.options import exposed
@@ -81,9 +81,8 @@ def main(args: argparse.Namespace) -> int:
     if args.scheduler is not None and args.dashboard is not None:
         return fail("--dashboard is the local cluster's; it does not apply with --scheduler")
     if args.dashboard is not None and exposed(args.dashboard.rpartition(":")[0].strip("[]")):
-        print(f"{PROG}: warning: --dashboard {args.dashboard}: listening beyond loopback: "
-              "anyone who can reach it sees the cluster, unauthenticated", file=sys.stderr,
-              flush=True)
+        warn(f"--dashboard {args.dashboard}: listening beyond loopback: anyone who can "
+             "reach it sees the cluster, unauthenticated")
     s = st.load_study(args.config, seeds=args.seeds, duration_s=args.duration)
     try:
         args.out.mkdir(parents=True, exist_ok=True)
