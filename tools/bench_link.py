@@ -53,7 +53,7 @@ from typing import Any
 import numpy as np
 from background_load import BackgroundLoad
 from bench_loop import cyclictest_summary, run_cyclictest
-from tool_args import SHARED_SAFETY, OneLineParser, positive
+from tool_args import SHARED_SAFETY, OneLineParser, add_load_arguments, positive
 
 LINKS = ("virtual", "serial", "slcan")
 PY = sys.executable
@@ -328,17 +328,11 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--firmware", choices=("c", "python"), default="c",
                    help="the rig of the serial link: the C one (default; needs gcc) or the "
                         "Python rig model")
-    p.add_argument("--busy", type=int, default=0, metavar="N",
-                   help="busy CPU processes beside the rounds (0)")
-    p.add_argument("--writers", type=int, default=0, metavar="N",
-                   help="processes writing and syncing a 64 MiB file in a loop beside the "
-                        "rounds (0)")
+    add_load_arguments(p, "the rounds")
     p.add_argument("--json", action="store_true", help="one JSON object on stdout")
     args = p.parse_args(argv)
     if args.rounds < 1:
         p.error(f"--rounds must be >= 1, got {args.rounds}")
-    if args.busy < 0 or args.writers < 0:
-        p.error("--busy and --writers must be >= 0")
     if "serial" in args.links and args.firmware == "c" and shutil.which("gcc") is None:
         p.error("the C rig needs gcc: give --firmware python")
     exe = shutil.which("cyclictest")

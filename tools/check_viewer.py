@@ -58,7 +58,7 @@ from typing import Any
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from background_load import BackgroundLoad  # noqa: E402
-from tool_args import SHARED_SAFETY, OneLineParser, positive  # noqa: E402
+from tool_args import SHARED_SAFETY, OneLineParser, add_load_arguments, positive  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 PY = [sys.executable, "-m", "maglev_hil"]
@@ -474,15 +474,9 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--chromium", default=CHROMIUM, help=f"the browser (default {CHROMIUM})")
     p.add_argument("--chromedriver", default=CHROMEDRIVER,
                    help=f"its driver (default {CHROMEDRIVER})")
-    p.add_argument("--busy", type=int, default=0, metavar="N",
-                   help="busy CPU processes beside the checks (0)")
-    p.add_argument("--writers", type=int, default=0, metavar="N",
-                   help="processes writing and syncing a 64 MiB file in a loop beside the "
-                        "checks (0)")
+    add_load_arguments(p, "the checks")
     p.add_argument("--json", action="store_true", help="print result.json on stdout")
     args = p.parse_args(argv)
-    if args.busy < 0 or args.writers < 0:
-        p.error("--busy and --writers must be >= 0")
     args.extra = extra
     if args.duration * RATE_HZ < 2:
         p.error("--duration must cover at least 2 cycles (0.002 s)")
