@@ -380,3 +380,28 @@ def test_a_second_host_on_a_serial_port_is_refused_at_open(resting_rig_plant):
     assert second.returncode == exitcodes.TRANSPORT_ERROR and len(lines) == 1
     assert "cannot open" in lines[0] and "lock" in lines[0]
     assert out["safety"]["faults"] == [] and rig["rig"]["watchdog_trips"] == 0
+
+
+@pytest.mark.parametrize("watchdog_ms", [250, 100])
+def test_a_rig_silent_while_the_host_locks_its_phase_is_waited_for_up_to_the_watchdog(
+        tmp_path, resting_rig_plant, watchdog_ms):
+    """The rig falls silent for 150 ms five frames after the Arm, while the host is still
+    taking the frames' phase. Within the 250 ms watchdog the host asked for (a shared
+    machine's), the rig is only late: the host arms, runs and exits 0. Past a 100 ms one it
+    is a silent rig: one line, exit 4, and the coils safe: the host's Disarm or, when the
+    rig's own 100 ms watchdog (as silent as its frames) came first, its WATCHDOG latch."""
+    safety = tmp_path / "safety.yaml"
+    safety.write_text("sensor:\n  max_frame_age_s: 0.05\n  timeout_s: 0.09\n")
+    proc, out, rig, _, _ = _run_pair(
+        ["--pty", "--plant", str(resting_rig_plant), "--silent", "150@5"],
+        ["--duration", "1", "--watchdog-ms", str(watchdog_ms), "--safety", str(safety)],
+        "serial", tmp_path)
+    if watchdog_ms == 250:
+        assert proc.returncode == exitcodes.OK, proc.stderr
+        assert out["safety"]["faults"] == [] and rig["rig"]["state"] == "idle", rig["rig"]
+    else:
+        assert proc.returncode == exitcodes.TRANSPORT_ERROR, proc.stderr
+        [line] = error_lines(proc.stderr)
+        assert line.endswith("the rig went silent right after Arm"), line
+        assert (rig["rig"]["state"] == "idle"
+                or rig["rig"]["fault_names"] == ["watchdog"]), rig["rig"]

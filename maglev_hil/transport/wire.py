@@ -106,7 +106,8 @@ __all__ = ["ImplausibleLinkError", "WireTransport", "driver_bounds"]
 #: SPEC §5, host: a Control request is retried after 20 ms without a reply, 3 tries in all.
 CONTROL_TIMEOUT_S = 0.020
 CONTROL_TRIES = 3
-#: How long arm waits for the first SensorFrame that reports ARMED after the Arm reply.
+#: How long arm waits for the first SensorFrame that reports ARMED after the Arm reply, and
+#: (at least; the watchdog asked for if longer) between the frames after it.
 ARMED_FRAME_WAIT_S = 0.050
 #: Frames whose arrival times place the loop's deadlines, and the margin after them.
 PHASE_FRAMES = 16
@@ -449,11 +450,16 @@ class WireTransport(Transport):
         receiver.collected = []
         pages = (_WATCHDOG_PAGE, _LIMITS_PAGE)
         end = time.monotonic_ns() + int(PAGES_WAIT_S * 1e9)
+        # a gap between frames is a silent rig once it is longer than the watchdog asked
+        # for (the rig itself tolerates that much: a shared machine's 250 ms), and never
+        # before ARMED_FRAME_WAIT_S or three periods
+        silence_ns = int(max(3 * self.period_s, ARMED_FRAME_WAIT_S,
+                             self.watchdog_ms * 1e-3) * 1e9)
         try:
             while len(rx) < PHASE_FRAMES or not self._fresh_pages(mark, pages):
                 if time.monotonic_ns() >= end:
                     raise TransportError(f"{self.where}: {self._no_pages(mark, 'Arm')}")
-                f = self._next_frame(time.monotonic_ns() + max(3 * period, 50_000_000),
+                f = self._next_frame(time.monotonic_ns() + silence_ns,
                                      "the rig went silent right after Arm")
                 command(f.seq, 0.0, 0.0, False)
                 if f.faulted:
